@@ -1,0 +1,141 @@
+"""festgp benchmarks: ``make bench``. Writes bench/results/bench.json and prints a table.
+
+Every speed figure in the README and the issue notes comes from here. Timings are wall clock on
+this machine, after jit warm-up, median and p99 over repeated calls (one Python call each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import festgp
+from festgp.physics.dynamic import dynamic_bicycle
+from festgp.physics.integrators import discretize
+from festgp.physics.params import load_car
+
+
+def _time_calls(fn, n: int) -> dict:
+    """Median/p99/max of n calls of fn() (already warmed up), in microseconds."""
+    gc.disable()
+    try:
+        times = np.empty(n)
+        for i in range(n):
+            t0 = time.perf_counter()
+            fn()
+            times[i] = time.perf_counter() - t0
+    finally:
+        gc.enable()
+    us = times * 1e6
+    return {
+        "n": n,
+        "median_us": float(np.median(us)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_us": float(us.max()),
+    }
+
+
+def bench_model(params, substeps: int) -> dict:
+    step = jax.jit(discretize(dynamic_bicycle, "rk4", 0.05, substeps))
+    x = np.array([0.0, 0.0, 0.0, 12.0, 0.3, 0.4, 0.05])
+    u = np.array([1.0, 0.1])
+    step(x, u, params).block_until_ready()
+    single = _time_calls(lambda: step(x, u, params).block_until_ready(), 2000)
+
+    batch = jax.jit(jax.vmap(step, in_axes=(0, 0, None)))
+    rng = np.random.default_rng(0)
+    xs = np.tile(x, (1000, 1)) + rng.normal(0.0, 0.1, (1000, 7))
+    us = np.tile(u, (1000, 1))
+    batch(xs, us, params).block_until_ready()
+    vm = _time_calls(lambda: batch(xs, us, params).block_until_ready(), 300)
+    vm["states_per_s"] = 1000.0 / (vm["median_us"] * 1e-6)
+
+    jac = jax.jit(jax.jacfwd(step, argnums=(0, 1)))
+    jax.block_until_ready(jac(x, u, params))
+    jt = _time_calls(lambda: jax.block_until_ready(jac(x, u, params)), 2000)
+
+    jac_b = jax.jit(jax.vmap(jax.jacfwd(step, argnums=(0, 1)), in_axes=(0, 0, None)))
+    xs40, us40 = xs[:40], us[:40]
+    jax.block_until_ready(jac_b(xs40, us40, params))
+    jb = _time_calls(lambda: jax.block_until_ready(jac_b(xs40, us40, params)), 500)
+    return {
+        "substeps": substeps,
+        "step_single": single,
+        "step_vmap_1000": vm,
+        "jacobian_single": jt,
+        "jacobian_vmap_40": jb,
+    }
+
+
+def bench_tyre_fit() -> dict:
+    from festgp.demo import reference_rig_data
+    from festgp.physics.tyre_fit import fit_mf52, select_tests
+    from festgp.physics.tyre_rig import split_tests
+
+    data = reference_rig_data(seed=0)
+    tests = select_tests(split_tests(data), pressure_kpa=83.0)
+    fit_mf52(tests)  # warm-up: jit compile of the residual and its Jacobian
+    t0 = time.perf_counter()
+    result = fit_mf52(tests)
+    wall = time.perf_counter() - t0
+    return {
+        "tests": len(tests),
+        "points": int(sum(len(t.alpha_rad) for t in tests)),
+        "fit_wall_s": wall,
+        "rms_residual_n": float(result.rms_n),
+    }
+
+
+def _table(results: dict) -> str:
+    lines = [f"{'benchmark':<60} {'median':>12} {'p99':>12}"]
+    for m in results["model"]:
+        tag = f"RK4 dt=50ms, {m['substeps']} substep(s)"
+        for key, label in (
+            ("step_single", "one step"),
+            ("step_vmap_1000", "vmapped step, 1000 states"),
+            ("jacobian_single", "Jacobian d(step)/d(x,u)"),
+            ("jacobian_vmap_40", "Jacobians, 40 stages (vmap)"),
+        ):
+            r = m[key]
+            lines.append(
+                f"{label + ' [' + tag + ']':<60} {r['median_us']:>9.1f} us {r['p99_us']:>9.1f} us"
+            )
+        lines.append(
+            f"{'  -> throughput, vmapped':<60} {m['step_vmap_1000']['states_per_s']:>9.3g} states/s"
+        )
+    if "tyre_fit" in results:
+        t = results["tyre_fit"]
+        lines.append(
+            f"{'tyre MF5.2 fit (' + str(t['points']) + ' points)':<60} {t['fit_wall_s']:>10.3f} s"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", type=Path, default=Path("bench/results"))
+    args = ap.parse_args()
+    params = load_car().params
+    results = {
+        "festgp_version": festgp.__version__,
+        "jax_version": jax.__version__,
+        "machine": platform.platform(),
+        "cpu_count": __import__("os").cpu_count(),
+        "model": [bench_model(params, s) for s in (1, 4)],
+        "tyre_fit": bench_tyre_fit(),
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench.json").write_text(json.dumps(results, indent=2))
+    print(_table(results))
+    print(f"\nwritten {args.out / 'bench.json'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,151 @@
+"""``make demo``: the main job on the bundled defaults, printed and plotted.
+
+1. Tyre: synthesise TTC-layout rig data from the reference Hoosier R25B coefficients (the TTC
+   data are not public), write it as a CSV file, read it back, split and fit the MF 5.2 lateral
+   model across loads (thesis 4.3.2), write the fitted ``.tir`` and a plot over the data.
+2. Vehicle: the constant-steer test on the FEST18 dynamic bicycle, showing the understeer
+   characteristic against linear theory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+from festgp.physics.tyre import MF52Lateral
+
+console = Console()
+
+REFERENCE_12PSI = MF52Lateral(1.0, 2.93, 0.0, -0.59, 0.74, 60.66, 2.641, 1.0, fz0_n=667.0)
+"""Hoosier R25B 18.0x7.5-10 at 12 psi, test belt (team reference figures, car.md)."""
+REFERENCE_8PSI = MF52Lateral(
+    1.24, 2.81, (2.98 - 2.81) / ((300.0 - 667.0) / 667.0), -0.59, 0.74, 60.66, 2.641, 1.0
+)
+"""The same tyre at 8 psi: C 1.24, mu 2.98 -> 2.81 from 300 to 667 N (car.md); K_y, E assumed."""
+
+
+def reference_rig_data(seed: int = 0):
+    """Rig data at 12 psi (83 kPa) and 8 psi (55 kPa), five loads, in the TTC layout."""
+    from festgp.physics.tyre_rig import generate_rig_data
+
+    return generate_rig_data({83: REFERENCE_12PSI, 55: REFERENCE_8PSI}, seed=seed)
+
+
+def tyre_fit_report(rig: Path, out: Path, pressure_kpa: float = 83.0, fz0: float = 667.0):
+    """Read, split, select, fit, plot and write a .tir; prints the fit table."""
+    from festgp.physics.tir import write_tir
+    from festgp.physics.tyre_fit import fit_mf52, plot_fit, select_tests
+    from festgp.physics.tyre_rig import read_rig, split_tests
+
+    out.mkdir(parents=True, exist_ok=True)
+    data = read_rig(rig)
+    tests = split_tests(data)
+    chosen = select_tests(tests, pressure_kpa=pressure_kpa)
+    console.print(
+        f"[bold]tyre[/]: {len(tests)} tests in {rig}; fitting the {len(chosen)} at "
+        f"{chosen[0].p_kpa} kPa, 0 deg inclination"
+    )
+    result = fit_mf52(chosen, fz0_n=fz0)
+    console.print(result.report())
+    plot = plot_fit(chosen, result, out / "tyre_fit.png")
+    tir = write_tir(out / "tyre_fit.tir", result.tyre, fitted_from=str(rig))
+    console.print(f"  plot: {plot}\n  tir:  {tir}")
+    return result
+
+
+def constant_steer_report(
+    out: Path, car_file: Path | None, steer_deg: float, v_min: float, v_max: float, n: int
+):
+    """Constant-steer test, table and plot; returns the result."""
+    from festgp.physics.dynamic import understeer_gradient
+    from festgp.physics.maneuvers import constant_steer, plot_constant_steer
+
+    out.mkdir(parents=True, exist_ok=True)
+    params = load_car(car_file or DEFAULT_CAR_FILE).params
+    speeds = np.linspace(v_min, v_max, n)
+    t0 = time.perf_counter()
+    res = constant_steer(params, np.deg2rad(steer_deg), speeds)
+    wall = time.perf_counter() - t0
+    k = float(understeer_gradient(v_min, params))
+    k_at = np.array([float(understeer_gradient(v, params)) for v in res.speed_mps])
+    table = Table(
+        title=f"{params.name}: constant steer {steer_deg:.1f} deg (dynamic bicycle, RK4 2 ms)"
+    )
+    for col in (
+        "v [m/s]",
+        "a_y [g]",
+        "R [m]",
+        "understeer [deg]",
+        "K a_y [deg]",
+        "alpha_f [deg]",
+        "alpha_r [deg]",
+        "v_y [m/s]",
+    ):
+        table.add_column(col, justify="right")
+    for row, k_row in zip(res.rows(), k_at, strict=True):
+        ay = row["lateral_accel_mps2"]
+        table.add_row(
+            f"{row['speed_mps']:.1f}",
+            f"{ay / 9.81:.2f}",
+            f"{row['radius_m']:.1f}",
+            f"{row['understeer_angle_deg']:.3f}",
+            f"{np.rad2deg(k_row * ay):.3f}",
+            f"{row['slip_front_deg']:.2f}",
+            f"{row['slip_rear_deg']:.2f}",
+            f"{row['vy_mps']:.3f}",
+        )
+    console.print(table)
+    console.print(
+        f"  understeer gradient from the parameters at {v_min:.0f} m/s: "
+        f"K = {k * 1e3:.3f} mrad/(m/s^2) ({np.rad2deg(k) * 9.81:.3f} deg/g; K(v) changes with "
+        f"downforce).\n  The understeer angle follows K a_y at small a_y and departs from it as the"
+        f" tyres saturate.  ({wall:.1f} s incl. compile)"
+    )
+    plot = plot_constant_steer(res, out / "constant_steer.png", k_at)
+    console.print(f"  plot: {plot}")
+    (out / "constant_steer.json").write_text(json.dumps(res.rows(), indent=1))
+    return res
+
+
+def run_demo(out: Path, car_file: Path | None = None) -> None:
+    """Everything ``make demo`` shows."""
+    from festgp.physics.tyre_rig import write_rig_csv
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    car = load_car(car_file or DEFAULT_CAR_FILE)
+    console.rule(f"[bold]festgp demo: {car.name}")
+    rig = write_rig_csv(out / "rig_generated.csv", reference_rig_data(seed=0))
+    result = tyre_fit_report(rig, out)
+    truth = REFERENCE_12PSI
+    for fz in (300.0, 667.0, 1000.0):
+        k_fit, k_true = (
+            float(result.tyre.cornering_stiffness(fz)),
+            float(truth.cornering_stiffness(fz)),
+        )
+        console.print(
+            f"  Fz {fz:5.0f} N: cornering stiffness fitted {k_fit:8.0f} N/rad, "
+            f"true {k_true:8.0f} ({100 * (k_fit / k_true - 1):+.2f} %)"
+        )
+    console.rule("vehicle")
+    params = car.params
+    console.print(
+        f"  m {params.chassis.mass_kg:.0f} kg, I_z {params.chassis.yaw_inertia_kgm2:.0f} kg m^2, "
+        f"l_f {params.chassis.lf_m:.3f} m, l_r {params.chassis.lr_m:.3f} m, steering range "
+        f"+-{np.rad2deg(params.limits.max_steer_rad):.1f} deg (Ackermann table)"
+    )
+    fitted = dataclasses.replace(result.tyre, lmuy=params.tyre_front.lmuy)
+    console.print(
+        f"  road tyre from the fit (LMUY {fitted.lmuy}): peak mu at the static front load "
+        f"{float(fitted.friction(0.5 * 0.55 * 255 * 9.81)):.2f}"
+    )
+    constant_steer_report(out, car_file, 4.0, 4.0, 22.0, 10)
+    console.rule("done")
+    console.print(f"outputs in {out}/")

@@ -1,0 +1,51 @@
+"""Shared fixtures: float64 everywhere, the FEST18 car, jit-compiled model steps (session scope)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("ROS_DOMAIN_ID", "57")
+
+import jax
+import pytest
+
+import festgp  # noqa: F401  (enables float64)
+
+jax.config.update("jax_enable_x64", True)
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture(scope="session")
+def car():
+    from festgp.physics.params import load_car
+
+    return load_car()
+
+
+@pytest.fixture(scope="session")
+def params(car):
+    return car.params
+
+
+@pytest.fixture(scope="session")
+def dyn_rk4_50ms():
+    """Jitted RK4 step of the dynamic bicycle at the MPC's dt = 50 ms (4 substeps)."""
+    from festgp.physics.dynamic import dynamic_bicycle
+    from festgp.physics.integrators import discretize
+
+    return jax.jit(discretize(dynamic_bicycle, "rk4", 0.05, 4))
+
+
+@pytest.fixture(scope="session")
+def shared_tracks():
+    path = SHARED / "data" / "tracks"
+    if not path.is_dir():
+        pytest.skip(
+            f"team reference tracks not found at {path} (../shared is absent in this clone)"
+        )
+    return path
