@@ -93,6 +93,35 @@ def bench_tyre_fit() -> dict:
     }
 
 
+def bench_simulation() -> dict:
+    """Closed-loop simulation speed (simulated s per wall s), pure pursuit on the FEST18 plant."""
+    import tempfile
+
+    from festgp.sim.session import simulate
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        simulate(
+            "festgp-trackdrive", laps=1, out=Path(tmp) / "warm", record=False, show_progress=False
+        )  # jit warm-up
+        for record in (False, True):
+            res = simulate(
+                "festgp-trackdrive",
+                laps=2,
+                out=Path(tmp) / f"r{record}",
+                record=record,
+                show_progress=False,
+            )
+            s = res.summary
+            out["with_bag" if record else "no_bag"] = {
+                "sim_time_s": s["sim_time_s"],
+                "wall_time_s": s["wall_time_s"],
+                "real_time_factor": s["real_time_factor"],
+                "controller_step_ms": s["step_time_ms"],
+            }
+    return out
+
+
 def _table(results: dict) -> str:
     lines = [f"{'benchmark':<60} {'median':>12} {'p99':>12}"]
     for m in results["model"]:
@@ -115,6 +144,9 @@ def _table(results: dict) -> str:
         lines.append(
             f"{'tyre MF5.2 fit (' + str(t['points']) + ' points)':<60} {t['fit_wall_s']:>10.3f} s"
         )
+    for key, r in results.get("simulation", {}).items():
+        label = f"closed loop, pure pursuit, 1 kHz plant ({key.replace('_', ' ')})"
+        lines.append(f"{label:<60} {r['real_time_factor']:>9.1f} x real time")
     return "\n".join(lines)
 
 
@@ -130,6 +162,7 @@ def main() -> None:
         "cpu_count": __import__("os").cpu_count(),
         "model": [bench_model(params, s) for s in (1, 4)],
         "tyre_fit": bench_tyre_fit(),
+        "simulation": bench_simulation(),
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench.json").write_text(json.dumps(results, indent=2))

@@ -1,0 +1,1 @@
+"""Closed-loop simulation: the FEST18 plant, sensors, runner, metrics, sessions, validation."""

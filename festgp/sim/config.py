@@ -1,0 +1,246 @@
+"""Simulator plant configuration: every effect switchable, all set in YAML, unknown keys rejected.
+
+The file (e.g. ``data/plants/fest18_real.yaml``) mirrors the dataclasses below; names carry their
+units (``_s``, ``_m``, ``_deg``, ``_hz``); degrees are converted to radians where the plant reads
+them. A missing section takes its defaults; an unknown key or a wrong type is one
+:class:`PlantConfigError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from festgp.errors import InputFileError
+
+DATA_DIR = Path(__file__).resolve().parents[2] / "data"
+PLANTS_DIR = DATA_DIR / "plants"
+
+
+class PlantConfigError(InputFileError):
+    """A plant YAML file has an unknown key, a wrong type or an impossible value."""
+
+
+@dataclass(frozen=True)
+class SteeringActuator:
+    """Dead time, first-order lag and rate limit from commanded to actual rack (thesis 5.2.9)."""
+
+    enabled: bool = True
+    dead_time_s: float = 0.150
+    time_constant_s: float = 0.05
+    rate_limit_radps: float = 1.0  # at the wheels; converted to rack travel rate by the table
+
+
+@dataclass(frozen=True)
+class SteeringCalibration:
+    """Real wheel angle = gain * table angle + offset: the unvalidated map of thesis 4.1."""
+
+    enabled: bool = True
+    offset_deg: float = 0.4
+    gain: float = 0.95
+
+
+@dataclass(frozen=True)
+class Drivetrain:
+    """ECU force request m a (+ drag feed-forward), torque and power limits, first-order lag."""
+
+    enabled: bool = True
+    time_constant_s: float = 0.04
+    max_brake_decel_mps2: float = 15.0
+    brake_front_fraction: float = 0.6
+
+
+@dataclass(frozen=True)
+class TorqueVectoring:
+    """ECU yaw moment M = gain * delta * min(v_x / speed_full_mps, 1) (thesis 2.2)."""
+
+    enabled: bool = True
+    gain_nm_per_rad: float = 800.0
+    speed_full_mps: float = 10.0
+
+
+@dataclass(frozen=True)
+class FrictionPatch:
+    """Lower friction (e.g. sand) over an arc-length range of the track's centre line."""
+
+    s_start_m: float
+    s_end_m: float
+    mu_scale: float = 0.6
+    half_width_m: float = 4.0
+
+
+@dataclass(frozen=True)
+class Effects:
+    """Switches of the plant's effects beyond the dynamic bicycle model."""
+
+    double_track: bool = True  # wheels at +-track/2 (off: slip computed at the axle centre)
+    ackermann_geometry: bool = True  # left/right wheel angles from the table (off: bicycle angle)
+    lateral_load_transfer: bool = True
+    longitudinal_load_transfer: bool = True
+    roll_stiffness_front_fraction: float = 0.5
+    combined_slip: bool = True  # friction ellipse per wheel
+    aero: bool = True  # downforce and drag
+    drivetrain: Drivetrain = field(default_factory=Drivetrain)
+    torque_vectoring: TorqueVectoring = field(default_factory=TorqueVectoring)
+    steering_actuator: SteeringActuator = field(default_factory=SteeringActuator)
+    steering_calibration: SteeringCalibration = field(default_factory=SteeringCalibration)
+    friction_patches: tuple[FrictionPatch, ...] = ()
+
+
+@dataclass(frozen=True)
+class Slam:
+    enabled: bool = True
+    rate_hz: float = 10.0
+    latency_s: float = 0.100
+    position_noise_m: float = 0.03
+    yaw_noise_deg: float = 0.3
+    velocity_noise_mps: float = 0.05
+
+
+@dataclass(frozen=True)
+class Imu:
+    enabled: bool = True
+    rate_hz: float = 100.0
+    yaw_rate_noise_radps: float = 0.005
+    yaw_rate_bias_radps: float = 0.003
+    accel_noise_mps2: float = 0.15
+    accel_bias_mps2: float = 0.05
+
+
+@dataclass(frozen=True)
+class WheelSpeeds:
+    enabled: bool = True
+    rate_hz: float = 100.0
+    noise_radps: float = 0.3
+
+
+@dataclass(frozen=True)
+class RackSensor:
+    enabled: bool = True
+    rate_hz: float = 100.0
+    noise_m: float = 2e-5
+
+
+@dataclass(frozen=True)
+class Sensors:
+    slam: Slam = field(default_factory=Slam)
+    imu: Imu = field(default_factory=Imu)
+    wheel_speeds: WheelSpeeds = field(default_factory=WheelSpeeds)
+    rack: RackSensor = field(default_factory=RackSensor)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """The whole plant: which car, the integration step, the effects and the sensors."""
+
+    car: str = "../fest18/vehicle.yaml"  # relative to the plant file (or absolute)
+    dt_s: float = 0.001
+    effects: Effects = field(default_factory=Effects)
+    sensors: Sensors = field(default_factory=Sensors)
+    source: str = ""
+
+    def car_path(self) -> Path:
+        base = Path(self.source).parent if self.source else PLANTS_DIR
+        p = Path(self.car)
+        return p if p.is_absolute() else (base / p).resolve()
+
+
+def ideal() -> PlantConfig:
+    """All effects and sensor imperfections off: the plant reproduces the dynamic bicycle."""
+    off = Effects(
+        double_track=False,
+        ackermann_geometry=False,
+        lateral_load_transfer=False,
+        longitudinal_load_transfer=False,
+        combined_slip=False,
+        aero=False,
+        drivetrain=Drivetrain(enabled=False),
+        torque_vectoring=TorqueVectoring(enabled=False),
+        steering_actuator=SteeringActuator(enabled=False),
+        steering_calibration=SteeringCalibration(enabled=False),
+    )
+    return PlantConfig(effects=off, source=str(PLANTS_DIR / "ideal.yaml"))
+
+
+def _build(cls, raw: Any, path: Path, where: str):
+    if not isinstance(raw, dict):
+        raise PlantConfigError(path, f"expected a mapping, got {raw!r}", where or None)
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.name != "source"}
+    unknown = sorted(set(raw) - names)
+    if unknown:
+        raise PlantConfigError(
+            path, f"unknown key; expected one of {sorted(names)}", f"{where}{unknown[0]}"
+        )
+    kwargs = {}
+    for name, value in raw.items():
+        kwargs[name] = _value(hints[name], value, path, f"{where}{name}")
+    return cls(**kwargs)
+
+
+def _value(tp, value, path: Path, where: str):
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, path, where + ".")
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        (item,) = typing.get_args(tp)[:1]
+        if not isinstance(value, list):
+            raise PlantConfigError(path, f"expected a list, got {value!r}", where)
+        return tuple(_value(item, v, path, f"{where}[{i}]") for i, v in enumerate(value))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise PlantConfigError(path, f"expected true/false, got {value!r}", where)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise PlantConfigError(path, f"expected a number, got {value!r}", where)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise PlantConfigError(path, f"expected a string, got {value!r}", where)
+        return value
+    raise PlantConfigError(path, f"unsupported type {tp}", where)  # pragma: no cover
+
+
+def load_plant_config(path: str | Path) -> PlantConfig:
+    """Read a plant YAML file (a bare name means ``data/plants/<name>.yaml``)."""
+    path = Path(path)
+    if not path.suffix and not path.exists():
+        path = PLANTS_DIR / f"{path}.yaml"
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise PlantConfigError(path, f"cannot read file ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise PlantConfigError(path, f"not valid YAML ({exc})") from None
+    cfg = _build(PlantConfig, raw, path, "")
+    cfg = dataclasses.replace(cfg, source=str(path.resolve()))
+    _validate(cfg, path)
+    return cfg
+
+
+def _validate(cfg: PlantConfig, path: Path) -> None:
+    if not 0.0 < cfg.dt_s <= 0.01:
+        raise PlantConfigError(path, "must lie in (0, 0.01] s", "dt_s")
+    act = cfg.effects.steering_actuator
+    if act.dead_time_s < 0 or act.time_constant_s < 0 or act.rate_limit_radps <= 0:
+        raise PlantConfigError(
+            path, "needs dead time, lag >= 0 and rate limit > 0", "effects.steering_actuator"
+        )
+    for i, p in enumerate(cfg.effects.friction_patches):
+        if not (p.s_end_m > p.s_start_m and 0.0 < p.mu_scale <= 1.5):
+            raise PlantConfigError(
+                path,
+                "needs s_end_m > s_start_m and mu_scale in (0, 1.5]",
+                f"effects.friction_patches[{i}]",
+            )
+    for name in ("slam", "imu", "wheel_speeds", "rack"):
+        if getattr(cfg.sensors, name).rate_hz <= 0:
+            raise PlantConfigError(path, "must be positive", f"sensors.{name}.rate_hz")
+    if not cfg.car_path().exists():
+        raise PlantConfigError(path, f"car file {cfg.car_path()} not found", "car")

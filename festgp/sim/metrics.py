@@ -1,0 +1,162 @@
+"""Closed-loop metrics: laps at the start line, cones hit, track limits, extremes, timing.
+
+The car's footprint is a rectangle (length x width, centred on the CoG shifted by
+``footprint_offset_m`` towards the front). A track-limit violation is an event: the footprint
+leaves the boundary (any corner outside) after having been inside (rules D 8.1: leaving the track).
+A cone counts as hit once, when it comes within the cone radius of the footprint.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+CONE_RADIUS_M = 0.114  # FSG small cone base radius (228 mm base)
+
+
+@dataclass
+class Footprint:
+    length_m: float = 2.9
+    width_m: float = 1.4
+    offset_m: float = 0.1
+
+    def corners(self, x, y, psi):
+        """(M, 4, 2) world coordinates of the four corners for M poses."""
+        hl, hw = 0.5 * self.length_m, 0.5 * self.width_m
+        local = np.array([[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]]) + np.array(
+            [self.offset_m, 0.0]
+        )
+        c, s = np.cos(psi)[:, None], np.sin(psi)[:, None]
+        wx = x[:, None] + c * local[:, 0] - s * local[:, 1]
+        wy = y[:, None] + s * local[:, 0] + c * local[:, 1]
+        return np.stack([wx, wy], axis=-1)
+
+
+@dataclass
+class LapCounter:
+    """Start-line crossings from unwrapped progress along the centre line (the line is s = 0).
+
+    Crossing k happens at progress d0 + k L, with d0 the distance from the start pose to the line
+    (a start on the line counts as crossing 0 at t = 0). Lap k is the time between crossings k-1
+    and k. An open track (acceleration) has one "lap": from the start to its end.
+    """
+
+    length_m: float
+    closed: bool
+    progress_m: float = 0.0
+    last_s: float | None = None
+    d0_m: float = 0.0
+    crossings_s: list = field(default_factory=list)
+
+    def update(self, t: np.ndarray, s: np.ndarray) -> None:
+        for ti, si in zip(t, s, strict=True):
+            if self.last_s is None:
+                self.last_s = float(si)
+                if self.closed:
+                    self.d0_m = (-si) % self.length_m
+                    if self.d0_m < 1.0 or self.d0_m > self.length_m - 1.0:
+                        self.d0_m = 0.0
+                        self.crossings_s.append(float(ti))
+                else:
+                    self.crossings_s.append(float(ti))
+                    self.d0_m = self.length_m - si - 0.5 - self.length_m
+                continue
+            ds = si - self.last_s
+            if self.closed:
+                ds = (ds + 0.5 * self.length_m) % self.length_m - 0.5 * self.length_m
+            self.last_s = float(si)
+            before = self.progress_m
+            self.progress_m += ds
+            target = self.d0_m + len(self.crossings_s) * self.length_m
+            if before < target <= self.progress_m:
+                self.crossings_s.append(float(ti))
+
+    @property
+    def laps_completed(self) -> int:
+        return max(len(self.crossings_s) - 1, 0)
+
+    @property
+    def lap_times(self) -> list[float]:
+        t = self.crossings_s
+        return [b - a for a, b in itertools.pairwise(t)]
+
+
+class RunMetrics:
+    """Accumulates metrics over ground-truth chunks of the plant."""
+
+    def __init__(self, track, footprint: Footprint | None = None):
+        self.track = track
+        self.fp = footprint or Footprint()
+        self.laps = LapCounter(track.length, track.closed)
+        cones = [c for c in (track.cones_left, track.cones_right, track.cones_orange) if len(c)]
+        self.cones = np.concatenate(cones) if cones else np.zeros((0, 2))
+        self.cones_hit: set[int] = set()
+        self.violations = 0
+        self.time_outside_s = 0.0
+        self._outside = False
+        self.max_abs_e = 0.0
+        self.max_abs_vy = 0.0
+        self.max_abs_slip = np.zeros(4)
+        self.s_guess = None
+
+    def update(self, t, body, slip, dt_s: float, every: int = 5):
+        """Update from per-step arrays (t (n,), body (n,6), slip (n,4)), subsampled by ``every``."""
+        t, body = np.asarray(t)[::every], np.asarray(body)[::every]
+        slip = np.asarray(slip)
+        x, y, psi = body[:, 0], body[:, 1], body[:, 2]
+        s, e, _ = self.track.project(body[:, :2], s_guess=self.s_guess, window_m=15.0)
+        self.s_guess = float(s[-1])
+        self.laps.update(t, s)
+        self.max_abs_e = max(self.max_abs_e, float(np.max(np.abs(e))))
+        self.max_abs_vy = max(self.max_abs_vy, float(np.max(np.abs(body[:, 4]))))
+        self.max_abs_slip = np.maximum(self.max_abs_slip, np.max(np.abs(slip), axis=0))
+        corners = self.fp.corners(x, y, psi)
+        m = corners.shape[0]
+        inside = self.track.inside(corners.reshape(-1, 2), s_guess=np.repeat(s, 4)).reshape(m, 4)
+        out = ~np.all(inside, axis=1)
+        for o in out:
+            if o and not self._outside:
+                self.violations += 1
+            self._outside = bool(o)
+        self.time_outside_s += float(np.sum(out)) * dt_s * every
+        if len(self.cones):
+            self._cones(corners)
+
+    def _cones(self, corners):
+        centre = corners.mean(axis=1)
+        near = np.nonzero(
+            np.min(np.linalg.norm(self.cones[None] - centre[:, None], axis=-1), axis=0) < 3.0
+        )[0]
+        for i in near:
+            if i in self.cones_hit:
+                continue
+            d = _point_rect_distance(self.cones[i], corners)
+            if np.any(d < CONE_RADIUS_M):
+                self.cones_hit.add(int(i))
+
+    def summary(self) -> dict:
+        return {
+            "lap_times_s": self.laps.lap_times,
+            "laps_completed": self.laps.laps_completed,
+            "cones_hit": len(self.cones_hit),
+            "track_limit_violations": self.violations,
+            "time_outside_track_s": self.time_outside_s,
+            "max_abs_lateral_error_m": self.max_abs_e,
+            "max_abs_vy_mps": self.max_abs_vy,
+            "max_abs_slip_deg": [float(v) for v in np.rad2deg(self.max_abs_slip)],
+        }
+
+
+def _point_rect_distance(p, corners):
+    """Distance from point p to each rectangle (M, 4, 2) (0 inside)."""
+    a = corners
+    b = np.roll(corners, -1, axis=1)
+    d = b - a
+    t = np.clip(np.sum((p - a) * d, axis=-1) / np.sum(d * d, axis=-1), 0, 1)
+    foot = a + t[..., None] * d
+    dist = np.min(np.linalg.norm(p - foot, axis=-1), axis=1)
+    cross = d[..., 0] * (p[1] - a[..., 1]) - d[..., 1] * (p[0] - a[..., 0])
+    inside = np.all(cross <= 0, axis=1) | np.all(cross >= 0, axis=1)
+    return np.where(inside, 0.0, dist)

@@ -1,0 +1,61 @@
+"""Plots of a closed-loop run: the lap over the track, speed, steering and lateral error."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def plot_run(track, result, path: Path, title: str = "") -> Path:
+    """Four panels saved as one PNG; returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(13, 7.5))
+    grid = fig.add_gridspec(3, 2, width_ratios=[1.25, 1])
+    ax = fig.add_subplot(grid[:, 0])
+    ax.plot(*track.left_boundary.T, color="tab:blue", lw=0.8)
+    ax.plot(*track.right_boundary.T, color="gold", lw=0.8)
+    for cones, colour in (
+        (track.cones_left, "tab:blue"),
+        (track.cones_right, "gold"),
+        (track.cones_orange, "tab:orange"),
+    ):
+        if len(cones):
+            ax.plot(*np.asarray(cones).T, "^", color=colour, ms=3)
+    speed = np.hypot(result.body[:, 3], result.body[:, 4])
+    sc = ax.scatter(result.body[:, 0], result.body[:, 1], c=speed, s=2, cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="speed (m/s)", shrink=0.7)
+    ax.set_aspect("equal")
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Y (m)")
+    s = result.summary
+    laps = ", ".join(f"{x:.2f}" for x in s["lap_times_s"]) or "none"
+    ax.set_title(
+        title
+        or f"{s['controller']}: laps {laps} s; cones {s['cones_hit']}, "
+        f"off track {s['track_limit_violations']}",
+        fontsize=9,
+    )
+    t = result.t
+    a1 = fig.add_subplot(grid[0, 1])
+    a1.plot(t, speed)
+    a1.set_ylabel("speed (m/s)")
+    a2 = fig.add_subplot(grid[1, 1], sharex=a1)
+    a2.plot(t, np.rad2deg(result.delta_cmd), label="commanded")
+    a2.plot(t, np.rad2deg(result.delta_real), label="real (delay, bias)")
+    a2.set_ylabel("steering (deg)")
+    a2.legend(fontsize=7)
+    a3 = fig.add_subplot(grid[2, 1], sharex=a1)
+    a3.plot(t, result.e_lat)
+    a3.set_ylabel("lateral error (m)")
+    a3.set_xlabel("time (s)")
+    for a in (a1, a2, a3):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

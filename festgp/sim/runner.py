@@ -1,0 +1,222 @@
+"""Closed-loop runner: controller at its own rate, plant at 1 kHz, sensors, metrics, bag.
+
+Each control period: deliver the measurements that have *arrived* by now to the estimator (and the
+bag, at their arrival time), ask the controller for a command (timed: compute time and deadline
+misses), integrate the steering rate into the commanded angle (clipped to the steering range),
+hold the command over the period while the plant integrates in 1 ms steps (one jitted scan),
+sample the sensors and update the metrics. Seeds make runs deterministic (sensor noise; the
+controller's compute time is measured, not simulated, so it does not change the run).
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from festgp.control.base import Command, Controller
+from festgp.sim.metrics import RunMetrics
+from festgp.sim.sensors import Estimator, SensorSuite
+
+
+@dataclass
+class RunResult:
+    """Summary dict (the ``summary.json`` content) and the trajectories at the control rate."""
+
+    summary: dict
+    t: np.ndarray
+    body: np.ndarray  # (n, 6) true X, Y, psi, vx, vy, r at each control tick
+    delta_real: np.ndarray
+    delta_cmd: np.ndarray
+    accel_cmd: np.ndarray
+    e_lat: np.ndarray
+    step_ms: np.ndarray
+    info: list = field(default_factory=list)
+
+
+def _percentiles(ms: np.ndarray) -> dict:
+    if len(ms) == 0:
+        return {"median": math.nan, "p99": math.nan, "max": math.nan}
+    return {
+        "median": float(np.median(ms)),
+        "p99": float(np.percentile(ms, 99)),
+        "max": float(np.max(ms)),
+    }
+
+
+def run_closed_loop(
+    track,
+    controller: Controller,
+    plant,
+    *,
+    laps: int = 1,
+    seed: int = 0,
+    max_time_s: float | None = None,
+    recorder=None,
+    qss_lap_time_s: float | None = None,
+    progress=None,
+    abort_lateral_m: float = 8.0,
+) -> RunResult:
+    """Drive ``laps`` laps (or to the end of an open track); see the module docstring.
+
+    ``recorder`` is an open :class:`festgp.logs.BagRecorder` (or None); ``progress`` a callable
+    ``progress(laps_done, time_s)`` called once per control period.
+    """
+    car = plant.car
+    period = 1.0 / controller.rate_hz
+    limits = car.params.limits
+    sensors = SensorSuite(plant.config.sensors, car, seed=seed)
+    estimator = Estimator(car)
+    metrics = RunMetrics(track)
+    x0, y0, yaw0 = track.start_pose
+    plant.reset(x0, y0, yaw0, 0.0)
+    controller.reset(track)
+    if max_time_s is None:
+        max_time_s = 60.0 + laps * max(track.length / 3.0, 20.0)
+    pending = []
+    t = 0.0
+    delta_cmd = 0.0
+    log = {k: [] for k in ("t", "body", "dr", "dc", "a", "e", "ms")}
+    infos = []
+    deadline_misses = 0
+    aborted = None
+    s_guess = None
+    out = plant.advance(0.0, 0.0, period)  # one still period so the first pose can arrive
+    pending.extend(sensors.sample(out))
+    t = float(out.time_s[-1])
+    gc_was = gc.isenabled()
+    while True:
+        arrived = [m for m in pending if m.arrival_s <= t + 1e-9]
+        pending = [m for m in pending if m.arrival_s > t + 1e-9]
+        for m in arrived:
+            estimator.update(m)
+            if recorder is not None:
+                _record(recorder, m)
+        est = estimator.estimate(t, delta_cmd)
+        if est is None:
+            cmd, ms = Command(0.0, 0.0), 0.0
+        else:
+            gc.disable()  # the collector's pauses are not the controller's (issue 4 measurement)
+            t0 = time.perf_counter()
+            cmd = controller.step(est)
+            ms = (time.perf_counter() - t0) * 1e3
+            if gc_was:
+                gc.enable()
+        if ms > period * 1e3:
+            deadline_misses += 1
+        a = float(cmd.accel_mps2)
+        rate = float(cmd.steer_rate_radps)
+        if not (math.isfinite(a) and math.isfinite(rate)):
+            a, rate = -5.0, 0.0  # never apply garbage: brake in lane
+            infos.append({"t": t, "fault": "non-finite command"})
+        rate = float(np.clip(rate, -limits.max_steer_rate_radps, limits.max_steer_rate_radps))
+        delta_cmd = float(
+            np.clip(delta_cmd + rate * period, -limits.max_steer_rad, limits.max_steer_rad)
+        )
+        if recorder is not None:
+            recorder.command(t, a, rate, delta_cmd, float(plant.rack_target(delta_cmd)))
+            if cmd.info:
+                recorder.diagnostics(t, {"step_ms": ms, **_scalars(cmd.info)})
+        out = plant.advance(a, delta_cmd, period)
+        out = type(out)(*(np.asarray(v) for v in out))  # one device->host copy per period
+        pending.extend(sensors.sample(out))
+        metrics.update(out.time_s, out.body, out.slip_rad, plant.dt_s)
+        if recorder is not None:
+            _record_truth(recorder, out)
+        body = np.asarray(out.body[-1])
+        t = float(out.time_s[-1])
+        s_guess, e, _ = track.project(body[:2], s_guess=s_guess)
+        log["t"].append(t)
+        log["body"].append(body)
+        log["dr"].append(float(out.delta_rad[-1]))
+        log["dc"].append(delta_cmd)
+        log["a"].append(a)
+        log["e"].append(e)
+        log["ms"].append(ms)
+        if cmd.info:
+            infos.append(cmd.info)
+        if progress is not None:
+            progress(metrics.laps.laps_completed, t)
+        if not np.all(np.isfinite(body)):
+            aborted = "plant state not finite"
+            break
+        if abs(e) > abort_lateral_m:
+            aborted = f"left the track by {abs(e):.1f} m"
+            break
+        if metrics.laps.laps_completed >= laps:
+            break
+        if t >= max_time_s:
+            aborted = f"time limit {max_time_s:.0f} s"
+            break
+    summary = metrics.summary()
+    step_ms = np.asarray(log["ms"])
+    summary.update(
+        {
+            "controller": controller.name,
+            "laps_requested": laps,
+            "step_time_ms": _percentiles(step_ms),
+            "deadline_misses": deadline_misses,
+            "control_rate_hz": controller.rate_hz,
+            "qss_lap_time_s": qss_lap_time_s,
+            "sim_time_s": t,
+            "aborted": aborted,
+            "seed": seed,
+        }
+    )
+    if qss_lap_time_s and summary["lap_times_s"]:
+        summary["lap_time_ratio_to_qss"] = [lt / qss_lap_time_s for lt in summary["lap_times_s"]]
+    return RunResult(
+        summary=summary,
+        t=np.asarray(log["t"]),
+        body=np.asarray(log["body"]).reshape(-1, 6),
+        delta_real=np.asarray(log["dr"]),
+        delta_cmd=np.asarray(log["dc"]),
+        accel_cmd=np.asarray(log["a"]),
+        e_lat=np.asarray(log["e"]),
+        step_ms=step_ms,
+        info=infos,
+    )
+
+
+def _scalars(info: dict) -> dict:
+    return {k: float(v) for k, v in info.items() if isinstance(v, int | float | np.floating)}
+
+
+def _record(rec, m) -> None:
+    v = m.values
+    if m.kind == "slam":
+        rec.slam_odom(m.stamp_s, m.arrival_s, *v)
+    elif m.kind == "imu":
+        rec.imu(m.stamp_s, v[0], v[1], v[2], log_time_s=m.arrival_s)
+    elif m.kind == "wheels":
+        rec.wheel_speeds(m.stamp_s, v, log_time_s=m.arrival_s)
+    elif m.kind == "rack":
+        rec.steering(m.stamp_s, v[0], v[1], log_time_s=m.arrival_s)
+
+
+GT_EXTRAS = ("rack_m", "ax", "ay", "slip_fl", "slip_fr", "slip_rl", "slip_rr", "mu_fl")
+
+
+def _record_truth(rec, out, every: int = 10) -> None:
+    """Ground truth at 100 Hz (every 10th 1 ms step)."""
+    t = np.asarray(out.time_s)
+    body = np.asarray(out.body)
+    delta = np.asarray(out.delta_rad)
+    rack = np.asarray(out.rack_m)
+    acc = np.asarray(out.accel)
+    slip = np.asarray(out.slip_rad)
+    mu = np.asarray(out.mu_scale)
+    for i in range(every - 1, len(t), every):
+        extras = [rack[i], acc[i, 0], acc[i, 1], *slip[i], mu[i, 0]]
+        rec.ground_truth(float(t[i]), [*body[i], delta[i]], extras)
+
+
+def write_summary(summary: dict, folder: Path) -> Path:
+    path = Path(folder) / "summary.json"
+    path.write_text(json.dumps(summary, indent=2))
+    return path
