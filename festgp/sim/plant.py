@@ -64,9 +64,20 @@ class StepOutput(NamedTuple):
 
 
 class Plant(Protocol):
-    """What the closed-loop runner drives. Other vehicle models implement the same methods."""
+    """What the closed-loop runner drives. Other vehicle models implement the same members.
+
+    ``car`` gives the parameters and Ackermann table the sensors read through; ``config`` needs
+    only its ``sensors`` section (:class:`festgp.sim.config.Sensors`); ``advance`` returns a
+    :class:`StepOutput` with one row per internal step (any fixed ``dt_s``).
+    """
 
     dt_s: float
+    car: Car
+    config: PlantConfig
+
+    def rack_target(self, delta_cmd: float) -> float:
+        """The rack travel (m) the car's steering controller aims at for a bicycle angle."""
+        ...
 
     def reset(self, x_m: float, y_m: float, yaw_rad: float, speed_mps: float) -> None: ...
 
