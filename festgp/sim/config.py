@@ -151,20 +151,9 @@ class PlantConfig:
 
 
 def ideal() -> PlantConfig:
-    """All effects and sensor imperfections off: the plant reproduces the dynamic bicycle."""
-    off = Effects(
-        double_track=False,
-        ackermann_geometry=False,
-        lateral_load_transfer=False,
-        longitudinal_load_transfer=False,
-        combined_slip=False,
-        aero=False,
-        drivetrain=Drivetrain(enabled=False),
-        torque_vectoring=TorqueVectoring(enabled=False),
-        steering_actuator=SteeringActuator(enabled=False),
-        steering_calibration=SteeringCalibration(enabled=False),
-    )
-    return PlantConfig(effects=off, source=str(PLANTS_DIR / "ideal.yaml"))
+    """All effects and sensor imperfections off (``data/plants/ideal.yaml``): the plant
+    reproduces the dynamic bicycle and the sensors are exact and on time."""
+    return load_plant_config(PLANTS_DIR / "ideal.yaml")
 
 
 def _build(cls, raw: Any, path: Path, where: str):
