@@ -57,6 +57,69 @@ def tyre_fit_cmd(
     tyre_fit_report(rig, out, pressure_kpa, fz0)
 
 
+@app.command()
+def sim(
+    track: str = typer.Option("festgp-trackdrive", help="built-in name or track file"),
+    controller: str = typer.Option("pure-pursuit", help="pure-pursuit | stanley"),
+    laps: int = typer.Option(2, min=1, help="laps to drive"),
+    plant: str = typer.Option("fest18_real", help="plant YAML (file or name in data/plants)"),
+    out: Path = typer.Option(Path("out/sim"), help="output folder (bag/, summary.json, run.png)"),
+    seed: int = typer.Option(0, help="sensor-noise seed"),
+    caution: float = typer.Option(None, help="speed caution factor of the baselines (0..1)"),
+) -> None:
+    """Closed-loop simulation: writes the bag, summary.json and plots to OUT."""
+    import json
+
+    from festgp.sim.session import simulate
+
+    options = {} if caution is None else {"caution": caution}
+    result = simulate(
+        track,
+        controller,
+        laps=laps,
+        plant_file=plant,
+        out=out,
+        seed=seed,
+        controller_options=options,
+    )
+    typer.echo(json.dumps(result.summary, indent=1))
+    typer.echo(f"written {out}/summary.json, {out}/run.png, {out}/bag")
+
+
+@app.command()
+def laptime(
+    track: str = typer.Option("festgp-trackdrive", help="built-in name or track file"),
+    car: Path = CAR_OPTION,
+) -> None:
+    """Quasi-steady-state minimum lap time of the car on a track (the physical limit)."""
+    from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+    from festgp.sim.session import qss_reference
+    from festgp.track import load_track
+
+    t = load_track(track)
+    params = load_car(car or DEFAULT_CAR_FILE).params
+    typer.echo(f"{t.name}: length {t.length:.1f} m, QSS lap time {qss_reference(t, params):.2f} s")
+
+
+@app.command()
+def validate(
+    bag: Path = typer.Option(..., help="bag folder of a run"),
+    out: Path = typer.Option(None, help="report folder (default: BAG/../validation)"),
+    car: Path = CAR_OPTION,
+) -> None:
+    """Model validation: kinematic and dynamic models against a logged run (0.5/1/2 s RMSE)."""
+    from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+    from festgp.sim.validation import validate_bag
+
+    report = validate_bag(bag, load_car(car or DEFAULT_CAR_FILE).params)
+    folder = out or bag.parent / "validation"
+    folder.mkdir(parents=True, exist_ok=True)
+    report.to_json(folder / "validation.json")
+    report.plot(folder)
+    typer.echo(report.table())
+    typer.echo(f"written {folder}")
+
+
 def main() -> None:
     """Console entry point: festgp errors become one clear line and exit code 2."""
     try:

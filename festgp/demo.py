@@ -5,6 +5,9 @@
    model across loads (thesis 4.3.2), write the fitted ``.tir`` and a plot over the data.
 2. Vehicle: the constant-steer test on the FEST18 dynamic bicycle, showing the understeer
    characteristic against linear theory.
+3. Closed loop: pure pursuit drives 2 laps of the built-in trackdrive layout on the simulated car
+   (steering delay, calibration bias, late noisy SLAM, load transfer), recorded as a rosbag2;
+   the lap table is printed next to the quasi-steady-state limit.
 """
 
 from __future__ import annotations
@@ -114,6 +117,30 @@ def constant_steer_report(
     return res
 
 
+def closed_loop_report(out: Path, track: str = "festgp-trackdrive", laps: int = 2):
+    """Pure pursuit on the simulated FEST18; prints the summary table."""
+    from festgp.sim.session import simulate
+
+    res = simulate(track, "pure-pursuit", laps=laps, plant_file="fest18_real", out=out)
+    s = res.summary
+    table = Table(title=f"pure pursuit on {s['track']} ({Path(s['plant_file']).name})")
+    for col in ("lap", "time [s]", "ratio to QSS"):
+        table.add_column(col, justify="right")
+    for i, lt in enumerate(s["lap_times_s"], start=1):
+        table.add_row(str(i), f"{lt:.2f}", f"{lt / s['qss_lap_time_s']:.2f}")
+    console.print(table)
+    console.print(
+        f"  QSS limit {s['qss_lap_time_s']:.2f} s; cones {s['cones_hit']}, track-limit violations "
+        f"{s['track_limit_violations']}, max |e| {s['max_abs_lateral_error_m']:.2f} m, max |v_y| "
+        f"{s['max_abs_vy_mps']:.2f} m/s; step {s['step_time_ms']['median']:.2f} ms median, "
+        f"{s['step_time_ms']['p99']:.2f} ms p99; {s['real_time_factor']:.1f}x real time"
+    )
+    console.print(
+        f"  bag: {out / 'bag'}\n  summary: {out / 'summary.json'}\n  plot: {out / 'run.png'}"
+    )
+    return res
+
+
 def run_demo(out: Path, car_file: Path | None = None) -> None:
     """Everything ``make demo`` shows."""
     from festgp.physics.tyre_rig import write_rig_csv
@@ -147,5 +174,7 @@ def run_demo(out: Path, car_file: Path | None = None) -> None:
         f"{float(fitted.friction(0.5 * 0.55 * 255 * 9.81)):.2f}"
     )
     constant_steer_report(out, car_file, 4.0, 4.0, 22.0, 10)
+    console.rule("closed loop")
+    closed_loop_report(out / "sim_pure_pursuit")
     console.rule("done")
     console.print(f"outputs in {out}/")

@@ -1,0 +1,1 @@
+"""Controllers that the closed-loop runner drives: a common interface and the baselines."""

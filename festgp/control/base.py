@@ -1,0 +1,76 @@
+"""The controller interface of the closed-loop runner (and, later, of the car node).
+
+A controller sees what the car's software sees: a :class:`StateEstimate` assembled from the
+sensors (late SLAM pose, IMU yaw rate, wheel-speed/estimator velocity, the rack potentiometer
+through the nominal Ackermann table), never the plant's true state. It returns a
+:class:`Command` of longitudinal acceleration and steering rate, the MPC's inputs (thesis 5.2.3);
+the runner integrates the steering rate into the commanded bicycle angle that goes to the car.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class StateEstimate:
+    """What the controller knows at ``time_s`` (SI units, world frame for the pose).
+
+    ``pose_time_s`` is the time the pose was valid (``time_s - pose_time_s`` is its age, about
+    the SLAM latency); ``delta_cmd_rad`` is the steering angle last commanded; ``delta_meas_rad``
+    the measured one (rack potentiometer through the nominal table).
+    """
+
+    time_s: float
+    pose_time_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    vx_mps: float
+    vy_mps: float
+    yaw_rate_radps: float
+    delta_meas_rad: float
+    delta_cmd_rad: float
+    ax_mps2: float = 0.0
+    ay_mps2: float = 0.0
+
+    def as_array(self) -> np.ndarray:
+        """[X, Y, psi, v_x, v_y, r, delta] in the dynamic bicycle's state order."""
+        return np.array(
+            [
+                self.x_m,
+                self.y_m,
+                self.yaw_rad,
+                self.vx_mps,
+                self.vy_mps,
+                self.yaw_rate_radps,
+                self.delta_cmd_rad,
+            ]
+        )
+
+
+@dataclass(frozen=True)
+class Command:
+    """Acceleration (m/s^2) and steering rate (rad/s); ``info`` carries solver statistics."""
+
+    accel_mps2: float
+    steer_rate_radps: float
+    info: dict = field(default_factory=dict)
+
+
+class Controller(Protocol):
+    """Anything the runner can drive."""
+
+    name: str
+    rate_hz: float
+
+    def reset(self, track) -> None:
+        """Called once before a run with the track the car will drive."""
+        ...
+
+    def step(self, est: StateEstimate) -> Command:
+        """One control decision; must return finite values."""
+        ...
