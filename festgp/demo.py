@@ -22,16 +22,12 @@ from rich.console import Console
 from rich.table import Table
 
 from festgp.physics.params import DEFAULT_CAR_FILE, load_car
-from festgp.physics.tyre import MF52Lateral
+from festgp.physics.tyre import HOOSIER_R25B_8PSI, HOOSIER_R25B_12PSI
 
 console = Console()
 
-REFERENCE_12PSI = MF52Lateral(1.0, 2.93, 0.0, -0.59, 0.74, 60.66, 2.641, 1.0, fz0_n=667.0)
-"""Hoosier R25B 18.0x7.5-10 at 12 psi, test belt (team reference figures, car.md)."""
-REFERENCE_8PSI = MF52Lateral(
-    1.24, 2.81, (2.98 - 2.81) / ((300.0 - 667.0) / 667.0), -0.59, 0.74, 60.66, 2.641, 1.0
-)
-"""The same tyre at 8 psi: C 1.24, mu 2.98 -> 2.81 from 300 to 667 N (car.md); K_y, E assumed."""
+REFERENCE_12PSI = HOOSIER_R25B_12PSI
+REFERENCE_8PSI = HOOSIER_R25B_8PSI
 
 
 def reference_rig_data(seed: int = 0):

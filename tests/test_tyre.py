@@ -8,9 +8,15 @@ import numpy as np
 import pytest
 
 from festgp.physics.ops import JAX, casadi_ops
-from festgp.physics.tyre import LinearTyre, MF52Lateral, SimplePacejka, magic_formula
+from festgp.physics.tyre import (
+    HOOSIER_R25B_12PSI,
+    LinearTyre,
+    MF52Lateral,
+    SimplePacejka,
+    magic_formula,
+)
 
-HOOSIER = MF52Lateral(1.0, 2.93, 0.0, -0.59, 0.74, 60.66, 2.641, 1.0, fz0_n=667.0)
+HOOSIER = HOOSIER_R25B_12PSI
 
 
 @pytest.mark.parametrize(

@@ -7,7 +7,7 @@ import pytest
 
 from festgp.errors import RigDataError
 from festgp.physics.tir import read_tir, write_tir
-from festgp.physics.tyre import MF52Lateral
+from festgp.physics.tyre import HOOSIER_R25B_8PSI, HOOSIER_R25B_12PSI
 from festgp.physics.tyre_fit import curve_peak, fit_mf52, plot_fit, select_tests
 from festgp.physics.tyre_rig import (
     generate_rig_data,
@@ -20,9 +20,8 @@ from festgp.physics.tyre_rig import (
 # Hoosier R25B reference set at 12 psi (car.md) and an 8 psi variant: C 1.24, mu_y 2.98 at
 # 300 N falling to 2.81 at 667 N (PDY2 = (2.98 - 2.81) / dfz(300 N)); stiffness and curvature
 # assumed unchanged.
-REF_12PSI = MF52Lateral(1.0, 2.93, 0.0, -0.59, 0.74, 60.66, 2.641)
-DFZ_300 = (300.0 - 667.0) / 667.0
-VAR_8PSI = MF52Lateral(1.24, 2.81, (2.98 - 2.81) / DFZ_300, -0.59, 0.74, 60.66, 2.641)
+REF_12PSI = HOOSIER_R25B_12PSI
+VAR_8PSI = HOOSIER_R25B_8PSI
 LOADS = (300.0, 500.0, 667.0, 1000.0, 1300.0)
 SA_MAX = np.deg2rad(12.0)
 

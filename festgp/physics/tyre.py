@@ -113,3 +113,14 @@ class MF52Lateral:
 
 
 TyreModel = LinearTyre | SimplePacejka | MF52Lateral
+
+HOOSIER_R25B_12PSI = MF52Lateral(1.0, 2.93, 0.0, -0.59, 0.74, 60.66, 2.641, 1.0, fz0_n=667.0)
+"""Hoosier R25B 18.0x7.5-10 at 12 psi on the test belt: the team's reference figures (car.md,
+from a PAC2002 fit of TTC round 6): mu 2.93, C 1.0, E -1.0 .. -0.22 and K_y 13.4 .. 34.8 kN/rad
+from 300 to 1000 N."""
+
+HOOSIER_R25B_8PSI = MF52Lateral(
+    1.24, 2.81, (2.98 - 2.81) / ((300.0 - 667.0) / 667.0), -0.59, 0.74, 60.66, 2.641, 1.0
+)
+"""The same tyre at 8 psi: C 1.24, mu 2.98 -> 2.81 from 300 to 667 N (car.md); K_y and E assumed
+unchanged."""
