@@ -6,6 +6,7 @@ fails half-way (the recorder's context manager), so what was driven stays readab
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import time
@@ -15,6 +16,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from festgp.control.baselines import BASELINES
 from festgp.control.speed import qss_car_from_params
+from festgp.physics.params import load_car
 from festgp.sim.config import load_plant_config
 from festgp.sim.plant import DoubleTrackPlant, patches_from_track
 from festgp.sim.plots import plot_run
@@ -54,9 +56,8 @@ def simulate(
     out.mkdir(parents=True, exist_ok=True)
     track = load_track(track_name)
     config = load_plant_config(plant_file)
-    plant_probe = DoubleTrackPlant(config)
     patches = patches_from_track(track, config.effects.friction_patches)
-    plant = DoubleTrackPlant(config, plant_probe.car, patches=patches)
+    plant = DoubleTrackPlant(config, load_car(config.car_path()), patches=patches)
     params = plant.car.params
     controller = make_controller(controller_name, params, **(controller_options or {}))
     qss = qss_reference(track, params)
@@ -89,25 +90,14 @@ def simulate(
         def progress(done, t):
             bar.update(task, completed=done, sim=t)
 
-        if recorder is not None:
-            with recorder:
-                result = run_closed_loop(
-                    track,
-                    controller,
-                    plant,
-                    laps=laps,
-                    seed=seed,
-                    recorder=recorder,
-                    qss_lap_time_s=qss,
-                    progress=progress,
-                )
-        else:
+        with recorder if recorder is not None else contextlib.nullcontext():
             result = run_closed_loop(
                 track,
                 controller,
                 plant,
                 laps=laps,
                 seed=seed,
+                recorder=recorder,
                 qss_lap_time_s=qss,
                 progress=progress,
             )
