@@ -122,6 +122,68 @@ def bench_simulation() -> dict:
     return out
 
 
+FSG_TRACK = Path(__file__).resolve().parents[2] / "shared/data/tracks/fssim/FSG.yaml"
+
+
+def bench_mpc(laps: int = 2) -> dict:
+    """RTI MPC on the FSG layout (realistic plant): per-step times over whole laps, IPOPT on the
+    same recorded problems, lap time vs QSS, and the baselines on the same plant."""
+    from festgp.control.baselines import BASELINES
+    from festgp.mpc.controller import MPCController
+    from festgp.mpc.study import drive, make_plant, record_solver_calls, replay_with_ipopt
+    from festgp.sim.session import qss_reference
+    from festgp.track import load_track
+
+    if not FSG_TRACK.exists():
+        return {"skipped": f"{FSG_TRACK} not found (../shared absent)"}
+    track = load_track(FSG_TRACK)
+    plant = make_plant(track)
+    params = plant.car.params
+    qss = qss_reference(track, params)
+    mpc = MPCController(params)
+    calls = record_solver_calls(mpc)
+    s, _ = drive(track, mpc, plant, laps, qss)
+    rti_ms = [c["ms"] for c in calls]
+    ipopt = replay_with_ipopt(mpc, calls)
+    out = {
+        "track": str(FSG_TRACK.name),
+        "qss_lap_time_s": qss,
+        "mpc": {
+            "lap_times_s": s["lap_times_s"],
+            "lap_time_ratio_to_qss": s.get("lap_time_ratio_to_qss"),
+            "cones_hit": s["cones_hit"],
+            "track_limit_violations": s["track_limit_violations"],
+            "max_abs_lateral_error_m": s["max_abs_lateral_error_m"],
+            "controller_step_ms": s["step_time_ms"],
+            "rti_solve_ms": _pct(rti_ms),
+            "stats": s["controller_stats"],
+            "aborted": s["aborted"],
+        },
+        "ipopt_same_problems": ipopt,
+    }
+    out["ipopt_over_rti_p99"] = ipopt["solve_ms"]["p99"] / out["mpc"]["rti_solve_ms"]["p99"]
+    rti_med = out["mpc"]["rti_solve_ms"]["median"]
+    out["ipopt_over_rti_median"] = ipopt["solve_ms"]["median"] / rti_med
+    for name, cls in BASELINES.items():
+        b, _ = drive(track, cls(params), make_plant(track), laps, qss)
+        out[name] = {
+            "lap_times_s": b["lap_times_s"],
+            "cones_hit": b["cones_hit"],
+            "track_limit_violations": b["track_limit_violations"],
+            "aborted": b["aborted"],
+        }
+    return out
+
+
+def _pct(ms) -> dict:
+    ms = np.asarray(ms, dtype=float)
+    return {
+        "median": float(np.median(ms)),
+        "p99": float(np.percentile(ms, 99)),
+        "max": float(np.max(ms)),
+    }
+
+
 def _table(results: dict) -> str:
     lines = [f"{'benchmark':<60} {'median':>12} {'p99':>12}"]
     for m in results["model"]:
@@ -147,6 +209,25 @@ def _table(results: dict) -> str:
     for key, r in results.get("simulation", {}).items():
         label = f"closed loop, pure pursuit, 1 kHz plant ({key.replace('_', ' ')})"
         lines.append(f"{label:<60} {r['real_time_factor']:>9.1f} x real time")
+    m = results.get("mpc", {})
+    if "mpc" in m:
+        r, ip = m["mpc"], m["ipopt_same_problems"]["solve_ms"]
+        for label, v in (
+            ("MPC controller step, FSG (RTI N=40)", r["controller_step_ms"]),
+            ("  RTI solve", r["rti_solve_ms"]),
+            ("  IPOPT, same problems", ip),
+        ):
+            lines.append(f"{label:<60} {v['median']:>9.2f} ms {v['p99']:>9.2f} ms")
+        lines.append(f"{'  IPOPT / RTI at p99':<60} {m['ipopt_over_rti_p99']:>9.1f} x")
+        laps = ", ".join(f"{t:.2f}" for t in r["lap_times_s"])
+        label = f"  MPC laps (s), QSS {m['qss_lap_time_s']:.2f} s"
+        lines.append(f"{label:<60} {laps}")
+        for name in ("pure-pursuit", "stanley"):
+            b = m.get(name, {})
+            laps = ", ".join(f"{t:.2f}" for t in b.get("lap_times_s", [])) or str(b.get("aborted"))
+            lines.append(f"{'  ' + name + ' laps (s)':<60} {laps}")
+    elif m:
+        lines.append(f"MPC benchmark skipped: {m.get('skipped')}")
     return "\n".join(lines)
 
 
@@ -163,6 +244,7 @@ def main() -> None:
         "model": [bench_model(params, s) for s in (1, 4)],
         "tyre_fit": bench_tyre_fit(),
         "simulation": bench_simulation(),
+        "mpc": bench_mpc(),
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench.json").write_text(json.dumps(results, indent=2))

@@ -60,12 +60,17 @@ def tyre_fit_cmd(
 @app.command()
 def sim(
     track: str = typer.Option("festgp-trackdrive", help="built-in name or track file"),
-    controller: str = typer.Option("pure-pursuit", help="pure-pursuit | stanley"),
+    controller: str = typer.Option(
+        "pure-pursuit", help="pure-pursuit | stanley | mpc | mpc-ipopt | linear-mpc"
+    ),
     laps: int = typer.Option(2, min=1, help="laps to drive"),
     plant: str = typer.Option("fest18_real", help="plant YAML (file or name in data/plants)"),
     out: Path = typer.Option(Path("out/sim"), help="output folder (bag/, summary.json, run.png)"),
     seed: int = typer.Option(0, help="sensor-noise seed"),
     caution: float = typer.Option(None, help="speed caution factor of the baselines (0..1)"),
+    mpc_config: Path = typer.Option(None, help="MPC YAML (default data/mpc/default.yaml)"),
+    delay: str = typer.Option(None, help="MPC delay handling: predict | nth-command | none"),
+    mapping: bool = typer.Option(False, help="MPC mapping lap: only 15 m of path known"),
 ) -> None:
     """Closed-loop simulation: writes the bag, summary.json and plots to OUT."""
     import json
@@ -73,6 +78,13 @@ def sim(
     from festgp.sim.session import simulate
 
     options = {} if caution is None else {"caution": caution}
+    if controller.startswith(("mpc", "linear-mpc")):
+        if mpc_config is not None:
+            options["config"] = str(mpc_config)
+        if delay is not None:
+            options["delay"] = {"mode": delay}
+        if mapping:
+            options["mapping"] = {"enabled": True}
     result = simulate(
         track,
         controller,

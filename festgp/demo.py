@@ -113,28 +113,56 @@ def constant_steer_report(
     return res
 
 
-def closed_loop_report(out: Path, track: str = "festgp-trackdrive", laps: int = 2):
-    """Pure pursuit on the simulated FEST18; prints the summary table."""
+def closed_loop_report(
+    out: Path,
+    track: str = "festgp-trackdrive",
+    laps: int = 2,
+    controllers: tuple[str, ...] = ("pure-pursuit", "mpc"),
+):
+    """Each controller on the simulated FEST18 (realistic plant); one lap table side by side."""
     from festgp.sim.session import simulate
 
-    res = simulate(track, "pure-pursuit", laps=laps, plant_file="fest18_real", out=out)
-    s = res.summary
-    table = Table(title=f"pure pursuit on {s['track']} ({Path(s['plant_file']).name})")
-    for col in ("lap", "time [s]", "ratio to QSS"):
-        table.add_column(col, justify="right")
-    for i, lt in enumerate(s["lap_times_s"], start=1):
-        table.add_row(str(i), f"{lt:.2f}", f"{lt / s['qss_lap_time_s']:.2f}")
+    results = {}
+    for name in controllers:
+        console.print(f"  driving {laps} laps with {name} ...")
+        results[name] = simulate(
+            track, name, laps=laps, plant_file="fest18_real", out=out / name.replace("-", "_")
+        )
+    first = next(iter(results.values())).summary
+    qss = first["qss_lap_time_s"]
+    plant = Path(first["plant_file"]).name
+    table = Table(title=f"{first['track']} ({plant}), QSS limit {qss:.2f} s")
+    table.add_column("lap", justify="right")
+    for name in results:
+        table.add_column(f"{name} [s]", justify="right")
+        table.add_column("/ QSS", justify="right")
+    for i in range(laps):
+        row = [str(i + 1)]
+        for res in results.values():
+            lt = res.summary["lap_times_s"]
+            row += [f"{lt[i]:.2f}", f"{lt[i] / qss:.2f}"] if i < len(lt) else ["-", "-"]
+        table.add_row(*row)
     console.print(table)
-    console.print(
-        f"  QSS limit {s['qss_lap_time_s']:.2f} s; cones {s['cones_hit']}, track-limit violations "
-        f"{s['track_limit_violations']}, max |e| {s['max_abs_lateral_error_m']:.2f} m, max |v_y| "
-        f"{s['max_abs_vy_mps']:.2f} m/s; step {s['step_time_ms']['median']:.2f} ms median, "
-        f"{s['step_time_ms']['p99']:.2f} ms p99; {s['real_time_factor']:.1f}x real time"
-    )
-    console.print(
-        f"  bag: {out / 'bag'}\n  summary: {out / 'summary.json'}\n  plot: {out / 'run.png'}"
-    )
-    return res
+    for name, res in results.items():
+        s = res.summary
+        console.print(
+            f"  {name}: cones {s['cones_hit']}, track-limit violations "
+            f"{s['track_limit_violations']}, max |e| {s['max_abs_lateral_error_m']:.2f} m, "
+            f"max |v_y| {s['max_abs_vy_mps']:.2f} m/s; step "
+            f"{s['step_time_ms']['median']:.2f} ms median, {s['step_time_ms']['p99']:.2f} ms p99; "
+            f"aborted: {s['aborted']}"
+        )
+        stats = s.get("controller_stats")
+        if stats:
+            ev = stats["events"]
+            fallbacks = ev.get("fallback_shift", 0) + ev.get("fallback_brake", 0)
+            console.print(
+                f"    QP iterations median {stats['qp_iterations'].get('median', 0):.0f}, "
+                f"p99 {stats['qp_iterations'].get('p99', 0):.0f}; fallbacks {fallbacks} of "
+                f"{ev.get('steps', 0)} steps"
+            )
+        console.print(f"    outputs: {out / name.replace('-', '_')}/ (bag, summary.json, run.png)")
+    return results
 
 
 def run_demo(out: Path, car_file: Path | None = None) -> None:
@@ -171,6 +199,6 @@ def run_demo(out: Path, car_file: Path | None = None) -> None:
     )
     constant_steer_report(out, car_file, 4.0, 4.0, 22.0, 10)
     console.rule("closed loop")
-    closed_loop_report(out / "sim_pure_pursuit")
+    closed_loop_report(out / "sim")
     console.rule("done")
     console.print(f"outputs in {out}/")

@@ -9,14 +9,11 @@ them. A missing section takes its defaults; an unknown key or a wrong type is on
 from __future__ import annotations
 
 import dataclasses
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import yaml
 
 from festgp.errors import InputFileError
+from festgp.yamlconfig import build, read_yaml
 
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
 PLANTS_DIR = DATA_DIR / "plants"
@@ -156,58 +153,13 @@ def ideal() -> PlantConfig:
     return load_plant_config(PLANTS_DIR / "ideal.yaml")
 
 
-def _build(cls, raw: Any, path: Path, where: str):
-    if not isinstance(raw, dict):
-        raise PlantConfigError(path, f"expected a mapping, got {raw!r}", where or None)
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.name != "source"}
-    unknown = sorted(set(raw) - names)
-    if unknown:
-        raise PlantConfigError(
-            path, f"unknown key; expected one of {sorted(names)}", f"{where}{unknown[0]}"
-        )
-    kwargs = {}
-    for name, value in raw.items():
-        kwargs[name] = _value(hints[name], value, path, f"{where}{name}")
-    return cls(**kwargs)
-
-
-def _value(tp, value, path: Path, where: str):
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, path, where + ".")
-    origin = typing.get_origin(tp)
-    if origin is tuple:
-        (item,) = typing.get_args(tp)[:1]
-        if not isinstance(value, list):
-            raise PlantConfigError(path, f"expected a list, got {value!r}", where)
-        return tuple(_value(item, v, path, f"{where}[{i}]") for i, v in enumerate(value))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise PlantConfigError(path, f"expected true/false, got {value!r}", where)
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise PlantConfigError(path, f"expected a number, got {value!r}", where)
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise PlantConfigError(path, f"expected a string, got {value!r}", where)
-        return value
-    raise PlantConfigError(path, f"unsupported type {tp}", where)  # pragma: no cover
-
-
 def load_plant_config(path: str | Path) -> PlantConfig:
     """Read a plant YAML file (a bare name means ``data/plants/<name>.yaml``)."""
     path = Path(path)
     if not path.suffix and not path.exists():
         path = PLANTS_DIR / f"{path}.yaml"
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except OSError as exc:
-        raise PlantConfigError(path, f"cannot read file ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise PlantConfigError(path, f"not valid YAML ({exc})") from None
-    cfg = _build(PlantConfig, raw, path, "")
+    raw = read_yaml(path, PlantConfigError)
+    cfg = build(PlantConfig, raw, path, PlantConfigError)
     cfg = dataclasses.replace(cfg, source=str(path.resolve()))
     _validate(cfg, path)
     return cfg

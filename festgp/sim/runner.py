@@ -168,6 +168,8 @@ def run_closed_loop(
             "seed": seed,
         }
     )
+    if hasattr(controller, "statistics"):
+        summary["controller_stats"] = controller.statistics()
     if qss_lap_time_s and summary["lap_times_s"]:
         summary["lap_time_ratio_to_qss"] = [lt / qss_lap_time_s for lt in summary["lap_times_s"]]
     return RunResult(

@@ -23,7 +23,27 @@ from festgp.sim.plots import plot_run
 from festgp.sim.runner import GT_EXTRAS, RunResult, run_closed_loop, write_summary
 from festgp.track import lap_time, load_track
 
+
+def _mpc(solver: str, model: str = "dynamic"):
+    def make(params, **options):
+        from festgp.mpc.controller import MPCController
+
+        if model != "dynamic":
+            options = {"model": model, **options}
+        return MPCController(params, backend=solver, **options)
+
+    make.__doc__ = f"MPC ({model} model, {solver} solver); options go to MPCController."
+    return make
+
+
 CONTROLLERS = dict(BASELINES)
+CONTROLLERS.update(
+    {
+        "mpc": _mpc("rti"),
+        "mpc-ipopt": _mpc("ipopt"),
+        "linear-mpc": _mpc("rti", "linear"),
+    }
+)
 
 
 def make_controller(name: str, params, **options):

@@ -1,0 +1,50 @@
+# festgp NMPC, physics only (issue 4). Every key is optional; see festgp/mpc/config.py.
+# Horizon and inputs as the thesis's NMPC (5.2.3): N = 40 stages of 50 ms, inputs acceleration and
+# steering rate. RK4 with 2 substeps (25 ms) is stable down to the kinematic blend (tested).
+model: dynamic
+rate_hz: 20.0
+horizon: {steps: 40, dt_s: 0.05, substeps: 2}
+cost:
+  kind: tracking
+  contour_weight: 15.0
+  lag_weight: 20.0
+  speed_weight: 1.0
+  progress_weight: 0.0
+  accel_weight: 0.02
+  steer_rate_weight: 20.0         # 2.0 chattered (+-1 rad/s) with SLAM noise and the 150 ms delay
+  steer_rate_speed_scaled: false   # the thesis decoupled speed and steering rate: it tracked better
+  lateral_velocity_weight: 0.0
+  slack_l1: 200.0
+  slack_l2: 200.0
+constraints:
+  accel_min_mps2: -10.0
+  accel_max_mps2: 6.0
+  jerk_max_mps3: 80.0
+  track_margin_m: 1.0              # half the car's width (0.6 m) plus 0.4 m to the cone line
+  lateral_limit: vy
+  lateral_max: 1.5                 # thesis 5.2.8: |v_y| <= 1.5 m/s
+  friction_usage: 0.9
+  friction_long_ratio: 1.0
+  power_limit: true
+  stop_decel_mps2: 6.0
+reference: {speed_caution: 0.8}    # target speed: 0.8 x the QSS profile (tracking cost)
+solver:
+  sqp_iterations: 1
+  first_iterations: 8
+  osqp_max_iter: 150
+  # Measured on QPs dumped from closed-loop laps (ideal plant): the OSQP defaults (rho 0.1,
+  # eps 1e-4) needed 100-600 ADMM iterations; rho 0.01, eps 1e-3 with scaled termination and a
+  # proximal step term of 0.1 need 15-35.
+  osqp_eps_abs: 1.0e-3
+  osqp_eps_rel: 1.0e-3
+  osqp_rho: 0.01
+  osqp_adaptive_rho_interval: 25
+  osqp_scaled_termination: true
+  step_regularization: 0.1
+  max_residual: 0.05
+  time_budget_ms: 25.0
+  first_time_budget_ms: 1000.0
+  max_shift_fallbacks: 5
+  brake_decel_mps2: 4.0
+delay: {mode: predict, actuation_s: 0.15, command_index: 4, prediction_dt_s: 0.01, max_pose_age_s: 0.5}
+mapping: {enabled: false, horizon_m: 15.0, target_speed_mps: 12.0}   # thesis 5.2.4: 15 m of centre line

@@ -1,0 +1,76 @@
+"""Issue 4 acceptance run: the RTI MPC on the FSG layout, realistic plant (150 ms steering dead
+time, 100 ms SLAM latency, calibration bias, load transfer), 10 laps, for each delay handling:
+festgp's prediction vs the thesis's work-around (apply the 3rd or the 5th command of the plan).
+
+    .venv/bin/python experiments/mpc_fsg.py --out out/experiments/mpc_fsg [--laps 10]
+
+Writes results.json and prints a table (lap times, ratio to the QSS limit, cones, track-limit
+violations, max |e|, step times, fallbacks).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from festgp.mpc.controller import MPCController
+from festgp.mpc.study import drive, make_plant
+from festgp.sim.session import qss_reference
+from festgp.track import load_track
+
+FSG = Path(__file__).resolve().parents[2] / "shared/data/tracks/fssim/FSG.yaml"
+VARIANTS = {
+    "predict": {"delay": {"mode": "predict"}},
+    "3rd command": {"delay": {"mode": "nth-command", "command_index": 2}},
+    "5th command": {"delay": {"mode": "nth-command", "command_index": 4}},
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", type=Path, default=Path("out/experiments/mpc_fsg"))
+    ap.add_argument("--laps", type=int, default=10)
+    ap.add_argument("--track", default=str(FSG))
+    args = ap.parse_args()
+    track = load_track(args.track)
+    results = {}
+    for name, options in VARIANTS.items():
+        plant = make_plant(track)
+        params = plant.car.params
+        qss = qss_reference(track, params)
+        ctrl = MPCController(params, **options)
+        s, res = drive(track, ctrl, plant, args.laps, qss)
+        laps = s["lap_times_s"]
+        flying = laps[1:] if len(laps) > 1 else laps
+        results[name] = {
+            "qss_lap_time_s": qss,
+            "lap_times_s": laps,
+            "best_ratio_to_qss": min(flying) / qss if flying else None,
+            "mean_flying_ratio_to_qss": float(np.mean(flying)) / qss if flying else None,
+            "cones_hit": s["cones_hit"],
+            "track_limit_violations": s["track_limit_violations"],
+            "max_abs_lateral_error_m": s["max_abs_lateral_error_m"],
+            "rms_lateral_error_m": float(np.sqrt(np.mean(res.e_lat**2))),
+            "step_time_ms": s["step_time_ms"],
+            "aborted": s["aborted"],
+            "controller_stats": s["controller_stats"],
+        }
+        r = results[name]
+        print(
+            f"{name:>12}: laps {len(laps)}/{args.laps}, flying mean "
+            f"{r['mean_flying_ratio_to_qss'] or float('nan'):.3f} x QSS ({qss:.2f} s), cones "
+            f"{r['cones_hit']}, violations {r['track_limit_violations']}, max|e| "
+            f"{r['max_abs_lateral_error_m']:.2f} m, rms e {r['rms_lateral_error_m']:.2f} m, step "
+            f"p99 {r['step_time_ms']['p99']:.2f} ms, aborted {r['aborted']}",
+            flush=True,
+        )
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(results, indent=2, default=str))
+    print(f"written {args.out / 'results.json'}")
+
+
+if __name__ == "__main__":
+    main()

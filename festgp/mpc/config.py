@@ -1,0 +1,206 @@
+"""MPC settings from YAML (``data/mpc/*.yaml``): horizon, model, cost, constraints, solver, delay.
+
+Names carry their units (``_s``, ``_m``, ``_mps``, ``_rad``). A missing key takes its default;
+an unknown key, a wrong type or an impossible value is one :class:`MPCConfigError` naming the file
+and the field. ``load_mpc_config("default")`` reads ``data/mpc/default.yaml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from festgp.errors import InputFileError
+from festgp.yamlconfig import build, read_yaml
+
+MPC_DIR = Path(__file__).resolve().parents[2] / "data" / "mpc"
+
+
+class MPCConfigError(InputFileError):
+    """An MPC YAML file has an unknown key, a wrong type or an impossible value."""
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """N stages of dt_s each (thesis 5.2.3: N = 40, dt = 50 ms), RK4 with ``substeps``."""
+
+    steps: int = 40
+    dt_s: float = 0.05
+    substeps: int = 2
+
+
+@dataclass(frozen=True)
+class Cost:
+    """Stage cost weights (SI units squared inverse; see :mod:`festgp.mpc.problem`).
+
+    ``kind: tracking`` is the thesis cost (cross-track error, acceleration, distance from the
+    target speed, steering rate; ``steer_rate_speed_scaled`` couples the last two as the thesis
+    first did); ``kind: contouring`` rewards progress instead of a target speed (MPCC, Liniger
+    et al. 2015). The lag error keeps the path parameter s on the car in both.
+    """
+
+    kind: str = "tracking"
+    contour_weight: float = 15.0
+    lag_weight: float = 20.0
+    speed_weight: float = 1.0
+    progress_weight: float = 0.0
+    accel_weight: float = 0.02
+    steer_rate_weight: float = 20.0
+    steer_rate_speed_scaled: bool = False
+    lateral_velocity_weight: float = 0.0
+    slack_l1: float = 200.0
+    slack_l2: float = 200.0
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Bounds; the track, lateral and friction limits are soft (slacks), power and inputs hard."""
+
+    accel_min_mps2: float = -10.0
+    accel_max_mps2: float = 6.0
+    jerk_max_mps3: float = 80.0
+    track_margin_m: float = 1.0
+    lateral_limit: str = "vy"  # "vy" (m/s) or "slip" (rear slip angle, rad)
+    lateral_max: float = 1.5
+    friction_usage: float = 0.9
+    friction_long_ratio: float = 1.0
+    power_limit: bool = True
+    stop_decel_mps2: float = 6.0
+    speed_max_mps: float = 0.0  # 0: the car's top speed
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Target speed of the tracking cost: ``speed_caution`` x the QSS speed profile."""
+
+    speed_caution: float = 0.8
+
+
+@dataclass(frozen=True)
+class Solver:
+    """SQP-RTI with OSQP: iterations per control step, QP caps, time budget, fallbacks."""
+
+    sqp_iterations: int = 1
+    first_iterations: int = 8
+    osqp_max_iter: int = 150
+    osqp_eps_abs: float = 1e-3
+    osqp_eps_rel: float = 1e-3
+    osqp_rho: float = 0.01
+    osqp_adaptive_rho_interval: int = 25
+    osqp_scaled_termination: bool = True
+    step_regularization: float = 0.1  # proximal term on the SQP step (does not move the optimum)
+    max_residual: float = 0.05  # a capped (max-iter) QP iterate is used below this primal residual
+    time_budget_ms: float = 25.0
+    first_time_budget_ms: float = 1000.0  # the first solve of a run, at rest before the start
+    max_shift_fallbacks: int = 5
+    brake_decel_mps2: float = 4.0
+
+
+@dataclass(frozen=True)
+class Delay:
+    """Delay handling: ``predict`` the state over latency + ``actuation_s`` from the commands
+    already sent (festgp), apply plan command ``command_index`` (the thesis work-around, 3 or 5),
+    or ``none``."""
+
+    mode: str = "predict"
+    actuation_s: float = 0.15
+    command_index: int = 4  # 0-based: 4 is the thesis's "5th command" (250 ms)
+    prediction_dt_s: float = 0.01
+    max_pose_age_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class Mapping:
+    """Mapping lap (thesis 5.2.4): only the centre line up to ``horizon_m`` ahead is known."""
+
+    enabled: bool = False
+    horizon_m: float = 15.0
+    target_speed_mps: float = 12.0
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """One MPC set-up; ``model`` is ``dynamic`` (Pacejka) or ``linear`` (thesis 5.2.2)."""
+
+    model: str = "dynamic"
+    rate_hz: float = 20.0
+    horizon: Horizon = field(default_factory=Horizon)
+    cost: Cost = field(default_factory=Cost)
+    constraints: Constraints = field(default_factory=Constraints)
+    reference: Reference = field(default_factory=Reference)
+    solver: Solver = field(default_factory=Solver)
+    delay: Delay = field(default_factory=Delay)
+    mapping: Mapping = field(default_factory=Mapping)
+    source: str = ""
+
+    def replace(self, **sections) -> MPCConfig:
+        """Copy with fields of sections replaced: ``cfg.replace(delay={"mode": "none"})``."""
+        changes = {}
+        for name, value in sections.items():
+            current = getattr(self, name)
+            if isinstance(value, dict):
+                value = dataclasses.replace(current, **value)
+            changes[name] = value
+        out = dataclasses.replace(self, **changes)
+        validate(out, Path(self.source or "<replace>"))
+        return out
+
+
+CHOICES = {
+    "model": ("dynamic", "linear"),
+    "cost.kind": ("tracking", "contouring"),
+    "constraints.lateral_limit": ("vy", "slip"),
+    "delay.mode": ("predict", "nth-command", "none"),
+}
+
+
+def validate(cfg: MPCConfig, path: Path) -> None:
+    """Raise :class:`MPCConfigError` for impossible values."""
+    for name, options in CHOICES.items():
+        obj = cfg
+        for part in name.split("."):
+            obj = getattr(obj, part)
+        if obj not in options:
+            raise MPCConfigError(path, f"must be one of {list(options)}, got {obj!r}", name)
+    h, c, s, d = cfg.horizon, cfg.constraints, cfg.solver, cfg.delay
+    checks = {
+        "rate_hz": cfg.rate_hz > 0,
+        "horizon.steps": h.steps >= 2,
+        "horizon.dt_s": h.dt_s > 0,
+        "horizon.substeps": h.substeps >= 1,
+        "constraints.accel_min_mps2": c.accel_min_mps2 < 0.0 < c.accel_max_mps2,
+        "constraints.jerk_max_mps3": c.jerk_max_mps3 > 0,
+        "constraints.lateral_max": c.lateral_max > 0,
+        "constraints.friction_usage": 0 < c.friction_usage <= 1.5,
+        "constraints.stop_decel_mps2": c.stop_decel_mps2 > 0,
+        "constraints.speed_max_mps": c.speed_max_mps >= 0,
+        "reference.speed_caution": 0 < cfg.reference.speed_caution <= 1.2,
+        "solver.sqp_iterations": s.sqp_iterations >= 1 and s.first_iterations >= 1,
+        "solver.osqp_max_iter": s.osqp_max_iter >= 1,
+        "solver.step_regularization": s.step_regularization >= 0,
+        "solver.time_budget_ms": s.time_budget_ms > 0,
+        "delay.actuation_s": d.actuation_s >= 0,
+        "delay.command_index": 0 <= d.command_index < h.steps,
+        "delay.prediction_dt_s": d.prediction_dt_s > 0,
+        "mapping.horizon_m": cfg.mapping.horizon_m > 0,
+        "mapping.target_speed_mps": cfg.mapping.target_speed_mps > 0,
+    }
+    weights = dataclasses.asdict(cfg.cost)
+    for key, value in weights.items():
+        if isinstance(value, float):
+            checks[f"cost.{key}"] = value >= 0
+    for name, ok in checks.items():
+        if not ok:
+            raise MPCConfigError(path, "impossible value", name)
+
+
+def load_mpc_config(path: str | Path = "default") -> MPCConfig:
+    """Read an MPC YAML file (a bare name means ``data/mpc/<name>.yaml``)."""
+    path = Path(path)
+    if not path.suffix and not path.exists():
+        path = MPC_DIR / f"{path}.yaml"
+    cfg = build(MPCConfig, read_yaml(path, MPCConfigError), path, MPCConfigError)
+    cfg = dataclasses.replace(cfg, source=str(path.resolve()))
+    validate(cfg, path)
+    return cfg

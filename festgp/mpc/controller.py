@@ -1,0 +1,333 @@
+"""The MPC as a :class:`festgp.control.base.Controller`: estimate -> delay compensation -> path ->
+solve -> command, with fallbacks that never emit garbage.
+
+One step:
+  1. Reject a non-finite or stale estimate (pose older than ``delay.max_pose_age_s``).
+  2. Initial state: ``predict`` integrates from the pose time to ``time + actuation`` with the
+     commands sent (:mod:`festgp.mpc.delay`); ``nth-command`` and ``none`` take the estimate as it
+     is (the thesis's work-around then applies the plan's command ``command_index``).
+  3. Progress s of that state on the track (continuous over laps); the previous plan shifted by
+     one stage is the linearisation point (first step: the centre line at the current speed,
+     solved with ``first_iterations`` SQP iterations).
+  4. Path parameters at the plan's s (known track, or only ``mapping.horizon_m`` ahead).
+  5. Solve (RTI/OSQP, or IPOPT for the reference controller).
+  6. On failure (QP failed, infeasible, over its time budget, non-finite): the shifted previous
+     plan's first command, at most ``solver.max_shift_fallbacks`` times in a row; after that, or
+     without a plan, controlled braking in lane (``brake_decel_mps2``, pure-pursuit steering on
+     the centre line). Every event is counted (:meth:`MPCController.statistics`).
+Commands are clipped to the input bounds and checked finite before they leave.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+
+from festgp.control.base import Command, StateEstimate
+from festgp.control.baselines import lookahead_point, pure_pursuit_curvature, to_car_frame
+from festgp.control.speed import SpeedTarget, qss_car_from_params
+from festgp.mpc.config import MPCConfig, load_mpc_config
+from festgp.mpc.delay import CommandBuffer, DelayPredictor
+from festgp.mpc.problem import IA, IDD, IDELTA, IPSI, IR, IS, IVS, IVX, IVY, IX, IY, NW, NZ, OCP
+from festgp.mpc.reference import known_path_end, stage_parameters
+from festgp.mpc.rti import RTIResult, RTISolver
+from festgp.physics.params import VehicleParams
+from festgp.track.geometry import Track
+
+TWO_PI = 2.0 * math.pi
+
+
+class MPCController:
+    """Nonlinear MPC controller (see the module docstring); ``backend`` is ``rti`` or ``ipopt``.
+
+    ``config`` is an :class:`MPCConfig` or a YAML file/name; keyword ``sections`` override parts
+    of it, e.g. ``MPCController(params, delay={"mode": "none"}, model="linear")``.
+    """
+
+    def __init__(
+        self,
+        params: VehicleParams,
+        config: MPCConfig | str | None = None,
+        *,
+        backend: str = "rti",
+        name: str | None = None,
+        **sections,
+    ):
+        cfg = config if isinstance(config, MPCConfig) else load_mpc_config(config or "default")
+        if sections:
+            cfg = cfg.replace(**sections)
+        self.config = cfg
+        self.params = params
+        self.rate_hz = float(cfg.rate_hz)
+        self.ocp = OCP.build(cfg, params)
+        if backend == "rti":
+            self.solver = RTISolver(self.ocp, params)
+        elif backend == "ipopt":
+            from festgp.mpc.ipopt import IpoptSolver
+
+            self.solver = IpoptSolver(self.ocp, params)
+        else:
+            raise ValueError(f"unknown MPC backend {backend!r}; use 'rti' or 'ipopt'")
+        self.solver_kind = backend
+        suffix = "" if backend == "rti" else f"-{backend}"
+        self.name = name or (f"mpc{suffix}" if cfg.model == "dynamic" else f"linear-mpc{suffix}")
+        self.predictor = DelayPredictor(params, cfg.delay.prediction_dt_s)
+        self.buffer = CommandBuffer()
+        self.qss_car = qss_car_from_params(params)
+        self.track: Track | None = None
+        self._reset_state()
+
+    # ------------------------------------------------------------------ lifecycle
+    def _reset_state(self) -> None:
+        self.plan_z: np.ndarray | None = None  # absolute frame: X, Y world, s unwrapped
+        self.plan_w: np.ndarray | None = None
+        self.s_abs: float | None = None
+        self.a_prev = 0.0
+        self.fail_streak = 0
+        self.events: Counter = Counter()
+        self.qp_iterations: list[int] = []
+        self.solve_ms: list[float] = []
+        self.buffer.clear()
+        if hasattr(self.solver, "reset"):
+            self.solver.reset()
+
+    def reset(self, track: Track) -> None:
+        """Use ``track`` (its whole centre line, or only what is seen when mapping)."""
+        self.track = track
+        self.speed = SpeedTarget.build(
+            track,
+            self.qss_car,
+            caution=self.config.reference.speed_caution,
+            v_max_mps=self.ocp.v_max_mps,
+        )
+        self._reset_state()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile the jitted parts now, not in the first control step."""
+        if self.solver_kind == "rti":
+            n = self.ocp.n
+            z, w = np.zeros((n + 1, NZ)), np.zeros((n, NW))
+            p = np.zeros((n, 9))
+            jax_out = self.solver.assemble(z, w, p, z[0], 0.0, self.params)
+            np.asarray(jax_out[0])
+        x = np.zeros(7)
+        self.predictor.predict(x, 0.0, 0.0, 0.0, self.buffer)
+
+    # ------------------------------------------------------------------ helpers
+    def _project(self, xy) -> float:
+        """Continuous (unwrapped over laps) arc length of ``xy``."""
+        track = self.track
+        guess = None if self.s_abs is None else self.s_abs % track.length
+        s, _, _ = track.project(xy, s_guess=guess)
+        if self.s_abs is None or not track.closed:
+            return float(s)
+        return float(s + track.length * round((self.s_abs - s) / track.length))
+
+    def _initial_guess(self, x0: np.ndarray, s0: float):
+        n, dt = self.ocp.n, self.ocp.dt
+        v = max(float(x0[IVX]), 1.0)
+        s = s0 + v * dt * np.arange(n + 1)
+        if not self.track.closed:
+            s = np.minimum(s, self.track.length)
+        smp = self.track.interpolate(s)
+        z = np.zeros((n + 1, NZ))
+        z[:, IX : IY + 1] = np.asarray(smp.xy).reshape(-1, 2)
+        z[:, IPSI] = np.asarray(smp.psi) + TWO_PI * round((x0[IPSI] - smp.psi[0]) / TWO_PI)
+        z[:, IVX] = v
+        z[:, IDELTA] = x0[IDELTA]
+        z[:, IS] = s
+        z[0, :7] = x0
+        w = np.zeros((n, NW))
+        w[:, IVS] = v
+        return z, w
+
+    def _shifted(self):
+        """Previous plan shifted by one stage; the new last stage extrapolated."""
+        z, w, dt = self.plan_z, self.plan_w, self.ocp.dt
+        zs = np.vstack([z[1:], z[-1:]])
+        last = zs[-1]
+        c, s = math.cos(last[IPSI]), math.sin(last[IPSI])
+        last[IX] += dt * (last[IVX] * c - last[IVY] * s)
+        last[IY] += dt * (last[IVX] * s + last[IVY] * c)
+        last[IPSI] += dt * last[IR]
+        last[IS] += dt * w[-1, IVS]
+        ws = np.vstack([w[1:], w[-1:]])
+        return zs, ws
+
+    def _v_target(self, s_abs) -> np.ndarray:
+        if self.config.mapping.enabled:
+            return np.full(len(s_abs), self.config.mapping.target_speed_mps)
+        return self.speed.profile(s_abs)
+
+    # ------------------------------------------------------------------ fallbacks
+    def _brake(self, est: StateEstimate, reason: str) -> Command:
+        self.events["fallback_brake"] += 1
+        self.plan_z = self.plan_w = None
+        if hasattr(self.solver, "reset"):
+            self.solver.reset()
+        a = -self.config.solver.brake_decel_mps2
+        rate = 0.0
+        vals = (est.x_m, est.y_m, est.yaw_rad, est.vx_mps, est.delta_cmd_rad)
+        if all(math.isfinite(float(v)) for v in vals):
+            lr = float(self.params.chassis.lr_m)
+            yaw = est.yaw_rad
+            rear = np.array([est.x_m - lr * math.cos(yaw), est.y_m - lr * math.sin(yaw)])
+            s, _, _ = self.track.project(rear)
+            target, _ = lookahead_point(self.track, rear, s, 3.0 + 0.3 * max(est.vx_mps, 0.0))
+            k = pure_pursuit_curvature(to_car_frame(target, rear, est.yaw_rad))
+            delta = math.atan(k * float(self.params.chassis.wheelbase_m))
+            rate = (delta - est.delta_cmd_rad) * self.rate_hz
+        if est.vx_mps is not None and math.isfinite(est.vx_mps) and est.vx_mps <= 0.1:
+            a = 0.0
+        return self._emit(est, a, rate, {"fault": reason, "fallback": 2.0})
+
+    def _shift_fallback(self, est: StateEstimate, reason: str) -> Command:
+        self.fail_streak += 1
+        if self.plan_z is None or self.fail_streak > self.config.solver.max_shift_fallbacks:
+            return self._brake(est, reason)
+        self.events["fallback_shift"] += 1
+        self.plan_z, self.plan_w = self._shifted()
+        w = self.plan_w[0]
+        return self._emit(est, w[IA], w[IDD], {"fault": reason, "fallback": 1.0})
+
+    def _emit(self, est: StateEstimate, a: float, rate: float, info: dict) -> Command:
+        lo, hi = self.ocp.w_lower, self.ocp.w_upper
+        brake = -self.config.solver.brake_decel_mps2
+        a = float(np.clip(a, lo[IA], hi[IA])) if math.isfinite(a) else brake
+        rate = float(np.clip(rate, lo[IDD], hi[IDD])) if math.isfinite(rate) else 0.0
+        delta = est.delta_cmd_rad if math.isfinite(est.delta_cmd_rad) else 0.0
+        delta_next = float(
+            np.clip(delta + rate / self.rate_hz, -self.ocp.steer_max_rad, self.ocp.steer_max_rad)
+        )
+        t = est.time_s
+        if not math.isfinite(t):
+            t = float(self.buffer.t[-1]) if len(self.buffer.t) else 0.0
+        self.buffer.push(t, a, delta_next)
+        self.a_prev = a
+        return Command(a, rate, info)
+
+    # ------------------------------------------------------------------ the step
+    def step(self, est: StateEstimate) -> Command:
+        """One control decision (finite and within bounds by construction)."""
+        if self.track is None:
+            raise RuntimeError("MPCController.reset(track) must be called before step()")
+        self.events["steps"] += 1
+        x_est = est.as_array()
+        fresh = math.isfinite(est.time_s) and math.isfinite(est.pose_time_s)
+        if not (np.all(np.isfinite(x_est)) and fresh):
+            self.events["rejected_input"] += 1
+            return self._shift_fallback(est, "non-finite state estimate")
+        age = est.time_s - est.pose_time_s
+        if age > self.config.delay.max_pose_age_s or age < -1e-6:
+            self.events["rejected_input"] += 1
+            return self._shift_fallback(est, f"stale pose ({age * 1e3:.0f} ms old)")
+        if len(self.buffer.t) == 0:
+            self.buffer.clear(est.delta_cmd_rad)
+        dcfg = self.config.delay
+        x0 = x_est.copy()
+        predicted_s = 0.0
+        if dcfg.mode == "predict":
+            x0, predicted_s = self.predictor.predict(
+                x_est, est.pose_time_s, est.time_s, dcfg.actuation_s, self.buffer
+            )
+            x0[IDELTA] = est.delta_cmd_rad
+        s0 = self._project(x0[:2])
+        first = self.plan_z is None
+        if first:
+            zbar, wbar = self._initial_guess(x0, s0)
+        else:
+            zbar, wbar = self._shifted()
+            x0[IPSI] += TWO_PI * round((zbar[0, IPSI] - x0[IPSI]) / TWO_PI)
+            if hasattr(self.solver, "shift_duals"):
+                self.solver.shift_duals()
+        z0 = np.append(x0, s0)
+        origin = z0[:2].copy()
+        s_end = known_path_end(
+            self.track, s0, self.config.mapping.horizon_m if self.config.mapping.enabled else None
+        )
+        pstage = stage_parameters(
+            self.track,
+            zbar[1:, IS],
+            self._v_target(zbar[1:, IS]),
+            origin_xy=origin,
+            s_origin=s0,
+            s_end_abs=s_end,
+        )
+        shift = np.zeros(NZ)
+        shift[IX], shift[IY], shift[IS] = origin[0], origin[1], s0
+        scfg = self.config.solver
+        kwargs = {}
+        if self.solver_kind == "rti":
+            kwargs = {"iterations": scfg.first_iterations if first else scfg.sqp_iterations}
+            if first:
+                kwargs["budget_ms"] = scfg.first_time_budget_ms
+        res: RTIResult = self.solver.solve(
+            zbar - shift, wbar, pstage, z0 - shift, self.a_prev, self.params, **kwargs
+        )
+        self.qp_iterations.append(res.qp_iterations)
+        self.solve_ms.append(res.solve_ms)
+        if not res.ok or not (np.all(np.isfinite(res.z)) and np.all(np.isfinite(res.w))):
+            self.events[f"failed: {res.status}"] += 1
+            if first:
+                self.plan_z, self.plan_w = zbar, wbar
+            return self._shift_fallback(est, res.status)
+        self.events[f"status: {res.status}"] += 1
+        self.fail_streak = 0
+        self.plan_z, self.plan_w = res.z + shift, res.w
+        self.s_abs = s0
+        k = dcfg.command_index if dcfg.mode == "nth-command" else 0
+        a = float(res.w[k, IA])
+        if dcfg.mode == "nth-command":
+            rate = (float(res.z[k + 1, IDELTA]) - est.delta_cmd_rad) * self.rate_hz
+        else:
+            rate = float(res.w[k, IDD])
+        e_c = _contour_error(res.z[1], pstage[0])
+        info = {
+            "s_m": s0 % self.track.length if self.track.closed else s0,
+            "e_lat_m": e_c,
+            "v_target_mps": float(pstage[0, 7]),
+            "v_plan_end_mps": float(res.z[-1, IVX]),
+            "qp_iterations": float(res.qp_iterations),
+            "sqp_iterations": float(res.sqp_iterations),
+            "solve_ms": float(res.solve_ms),
+            "predicted_s": float(predicted_s),
+            "slack_max": float(np.max(res.w[:, 3:])),
+        }
+        return self._emit(est, a, rate, info)
+
+    # ------------------------------------------------------------------ report
+    def statistics(self) -> dict:
+        """Solver and fallback counts for ``summary.json``."""
+        it = np.asarray(self.qp_iterations, dtype=float)
+        ms = np.asarray(self.solve_ms, dtype=float)
+
+        def pct(v):
+            if len(v) == 0:
+                return {}
+            return {
+                "median": float(np.median(v)),
+                "p99": float(np.percentile(v, 99)),
+                "max": float(np.max(v)),
+            }
+
+        return {
+            "solver": self.solver_kind,
+            "model": self.config.model,
+            "cost": self.config.cost.kind,
+            "delay_mode": self.config.delay.mode,
+            "mapping": self.config.mapping.enabled,
+            "events": dict(sorted(self.events.items())),
+            "qp_iterations": pct(it),
+            "solve_ms": pct(ms),
+        }
+
+
+def _contour_error(z, p) -> float:
+    """e_c of a state against its stage parameters (numpy)."""
+    from festgp.mpc.problem import OCP as _OCP
+    from festgp.physics.ops import NUMPY
+
+    return float(_OCP.path_errors(z, p, NUMPY)[0])

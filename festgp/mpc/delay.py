@@ -1,0 +1,90 @@
+"""Delay compensation: predict the state over the known latencies with the commands already sent.
+
+The pose is ``time_s - pose_time_s`` old (SLAM latency, thesis 5.2.9: about 100 ms, plus up to one
+SLAM period) and a steering command reaches the wheels ``actuation_s`` later (about 150 ms). The
+MPC therefore plans from the state at ``t_apply = time_s + actuation_s``: starting at the pose time
+with the estimated velocities, the model is integrated to ``t_apply`` with the steering angle that
+was really at the wheels (the command sent ``actuation_s`` earlier, from the buffer) and the
+accelerations sent (the last one held after ``time_s``). Everything it needs was sent already:
+delta_wheel(tau) = delta_cmd(tau - actuation_s) and tau - actuation_s <= time_s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from festgp.physics.dynamic import IDELTA, dynamic_bicycle
+from festgp.physics.integrators import rk4_step
+
+
+class CommandBuffer:
+    """Commands as sent: from ``t_s`` on, acceleration ``a`` and commanded angle ``delta``."""
+
+    def __init__(self, capacity: int = 200):
+        self.capacity = int(capacity)
+        self.clear()
+
+    def clear(self, delta0: float = 0.0) -> None:
+        self.t = np.empty(0)
+        self.a = np.empty(0)
+        self.delta = np.empty(0)
+        self.delta0 = float(delta0)
+
+    def push(self, t_s: float, a: float, delta: float) -> None:
+        self.t = np.append(self.t, t_s)[-self.capacity :]
+        self.a = np.append(self.a, a)[-self.capacity :]
+        self.delta = np.append(self.delta, delta)[-self.capacity :]
+
+    def at(self, times) -> tuple[np.ndarray, np.ndarray]:
+        """(a, delta) in force at ``times`` (before the first command: 0 and ``delta0``)."""
+        times = np.asarray(times, dtype=float)
+        if len(self.t) == 0:
+            return np.zeros_like(times), np.full_like(times, self.delta0)
+        i = np.searchsorted(self.t, times + 1e-9, side="right") - 1
+        j = np.maximum(i, 0)
+        return np.where(i >= 0, self.a[j], 0.0), np.where(i >= 0, self.delta[j], self.delta0)
+
+
+class DelayPredictor:
+    """Jitted forward prediction over at most ``max_horizon_s`` in steps of ``dt_s`` (RK4)."""
+
+    def __init__(self, params, dt_s: float = 0.01, max_horizon_s: float = 0.8):
+        self.params = params
+        self.dt = float(dt_s)
+        self.m = math.ceil(max_horizon_s / dt_s)
+
+        def run(x0, deltas, accels, active):
+            x0 = x0.at[IDELTA].set(deltas[0])
+
+            def body(x, inp):
+                d0, d1, a, on = inp
+                u = jnp.stack([a, (d1 - d0) / self.dt])
+                xn = rk4_step(dynamic_bicycle, x, u, params, self.dt)
+                xn = xn.at[IDELTA].set(d1)
+                return jnp.where(on, xn, x), None
+
+            x, _ = jax.lax.scan(body, x0, (deltas[:-1], deltas[1:], accels, active))
+            return x
+
+        self._run = jax.jit(run)
+
+    def predict(
+        self, x_pose, pose_time_s: float, time_s: float, actuation_s: float, buffer: CommandBuffer
+    ):
+        """State (7,) at ``time_s + actuation_s`` from the state ``x_pose`` valid at pose time.
+
+        The steering entry of the result is the angle at the wheels then (= the command in force
+        at ``time_s``). Horizons beyond ``max_horizon_s`` are cut (the prediction is then short).
+        """
+        horizon = max(time_s + actuation_s - pose_time_s, 0.0)
+        steps = min(round(horizon / self.dt), self.m)
+        tau = pose_time_s + self.dt * np.arange(self.m + 1)
+        a_sent, _ = buffer.at(np.minimum(tau[:-1], time_s))
+        _, d_wheel = buffer.at(tau - actuation_s)
+        active = np.arange(self.m) < steps
+        x = self._run(np.asarray(x_pose, dtype=float), d_wheel, a_sent, active)
+        return np.array(x), steps * self.dt

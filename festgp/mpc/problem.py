@@ -1,0 +1,216 @@
+"""The optimal control problem, written once for every solver (SQP-RTI/OSQP and CasADi/IPOPT).
+
+Stage k = 0..N-1 maps (z_k, w_k) to z_{k+1} by RK4 on the vehicle model (thesis 5.2.3: inputs
+acceleration and steering rate, the steering angle a state) and scores (z_{k+1}, w_k) against the
+path parameters p_{k+1}. All functions take a math namespace ``ops`` (:mod:`festgp.physics.ops`),
+so the IPOPT reference builds its NLP from the very same code.
+
+=========  =======================================================================  ==========
+vector     entries                                                                  unit
+=========  =======================================================================  ==========
+z (8)      X, Y, psi, v_x, v_y, r, delta (the dynamic bicycle state), s (progress)  SI
+w (7)      a, ddelta, v_s (progress speed), slacks: track, lateral, friction, stop  SI
+p (9)      x_r, y_r, psi_r, kappa_r, s_r (path point and its arc length), width     m, rad,
+           left, width right, v_target, s_end (where the known path ends)           1/m, m/s
+=========  =======================================================================  ==========
+
+Path errors (Liniger, Domahidi and Morari, "Optimization-based autonomous racing of 1:43 scale
+RC cars", OCAM 2015, eqs. 9-10) against the path expanded to first order about s_r:
+    x_p = x_r + cos(psi_r)(s - s_r),   y_p = y_r + sin(psi_r)(s - s_r),
+    psi_p = psi_r + kappa_r (s - s_r)
+    e_c = -sin(psi_p)(X - x_p) + cos(psi_p)(Y - y_p)     (left of the path positive)
+    e_l =  cos(psi_p)(X - x_p) + sin(psi_p)(Y - y_p)     (ahead positive)
+Cost: 0.5 |R|^2 + linear terms with residuals R = [sqrt(q_c) e_c, sqrt(q_l) e_l,
+sqrt(q_v)(v_x - v_target), sqrt(r_a) a, sqrt(r_dd) ddelta (x v_x if speed-scaled),
+sqrt(q_vy) v_y, sqrt(rho_2) slacks] and linear part rho_1 sum(slacks) - q_p dt v_s.
+Constraints h(z_{k+1}, w_k, p) <= 0 or >= 0 (bounds constant across stages): track edges and the
+lateral limit (|v_y| or |alpha_r|) and the friction ellipse per axle, all soft; the power limit
+(hard); "can stop before the known path ends" v_x^2 / (2 b) <= s_end - (s + e_l) and v_x <= v_max
+(soft). Inputs and the steering angle are hard boxes; the acceleration rate is a linear
+constraint between stages.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from festgp.mpc.config import MPCConfig
+from festgp.physics.dynamic import axle_loads, dynamic_bicycle, lateral_forces, slip_angles
+from festgp.physics.integrators import discretize
+from festgp.physics.linear import linear_bicycle
+from festgp.physics.ops import JAX, Ops
+from festgp.physics.params import VehicleParams
+
+NZ, NW, NP, NH = 8, 7, 9, 9
+NV = 7  # vehicle states in z
+IX, IY, IPSI, IVX, IVY, IR, IDELTA, IS = range(NZ)
+IA, IDD, IVS, ISIG_T, ISIG_L, ISIG_F, ISIG_S = range(NW)
+PX, PY, PPSI, PKAPPA, PS, PWL, PWR, PV, PSEND = range(NP)
+NSLACK = 4
+H_NAMES = (
+    "track_right",
+    "track_left",
+    "lateral_low",
+    "lateral_high",
+    "friction_front",
+    "friction_rear",
+    "power",
+    "stop_before_path_end",
+    "speed_max",
+)
+MODELS: dict[str, Callable] = {"dynamic": dynamic_bicycle, "linear": linear_bicycle}
+INF = np.inf
+
+
+@dataclass(frozen=True, eq=False)
+class OCP:
+    """The MPC problem: horizon, model, weights, bounds; see the module docstring.
+
+    Floats are Python constants (baked into traced functions); the vehicle parameters are passed
+    explicitly to every function so that fitted or learned parameters can be swapped in.
+    """
+
+    config: MPCConfig
+    n: int
+    dt: float
+    model: Callable
+    step_vehicle: Callable
+    w_lower: np.ndarray
+    w_upper: np.ndarray
+    h_lower: np.ndarray
+    h_upper: np.ndarray
+    steer_max_rad: float
+    jerk_step_mps2: float
+    v_max_mps: float
+
+    @classmethod
+    def build(cls, config: MPCConfig, params: VehicleParams) -> OCP:
+        hz, c = config.horizon, config.constraints
+        lim = params.limits
+        model = MODELS[config.model]
+        v_max = c.speed_max_mps or float(lim.top_speed_mps)
+        w_lower = np.array([c.accel_min_mps2, -lim.max_steer_rate_radps, 0.0, 0.0, 0.0, 0.0, 0.0])
+        w_upper = np.array([c.accel_max_mps2, lim.max_steer_rate_radps, 1.5 * v_max] + [INF] * 4)
+        h_lower = np.array([0.0, -INF, 0.0] + [-INF] * 6)
+        h_upper = np.array([INF, 0.0, INF] + [0.0] * 6)
+        return cls(
+            config=config,
+            n=hz.steps,
+            dt=hz.dt_s,
+            model=model,
+            step_vehicle=discretize(model, "rk4", hz.dt_s, hz.substeps),
+            w_lower=w_lower,
+            w_upper=w_upper,
+            h_lower=h_lower,
+            h_upper=h_upper,
+            steer_max_rad=float(lim.max_steer_rad),
+            jerk_step_mps2=c.jerk_max_mps3 * hz.dt_s,
+            v_max_mps=float(v_max),
+        )
+
+    # ------------------------------------------------------------------ dynamics
+    def dynamics(self, z, w, params: VehicleParams, ops: Ops = JAX):
+        """z_{k+1}: RK4 on the vehicle model, s advanced by dt v_s."""
+        x_next = self.step_vehicle(z[:NV], w[:2], params, ops)
+        return ops.stack([*(x_next[i] for i in range(NV)), z[IS] + self.dt * w[IVS]])
+
+    # ------------------------------------------------------------------ path errors
+    @staticmethod
+    def path_errors(z, p, ops: Ops = JAX):
+        """(e_c, e_l) in m against the first-order path about s_r (module docstring)."""
+        ds = z[IS] - p[PS]
+        xp = p[PX] + ops.cos(p[PPSI]) * ds
+        yp = p[PY] + ops.sin(p[PPSI]) * ds
+        psi = p[PPSI] + p[PKAPPA] * ds
+        dx, dy = z[IX] - xp, z[IY] - yp
+        return -ops.sin(psi) * dx + ops.cos(psi) * dy, ops.cos(psi) * dx + ops.sin(psi) * dy
+
+    # ------------------------------------------------------------------ cost
+    def residuals(self, z, w, p, params: VehicleParams, ops: Ops = JAX):
+        """Least-squares residuals R (cost 0.5 |R|^2)."""
+        del params
+        cw = self.config.cost
+        e_c, e_l = self.path_errors(z, p, ops)
+        tracking = cw.kind == "tracking"
+        q_v = cw.speed_weight if tracking else 0.0
+        dd = w[IDD] * z[IVX] if cw.steer_rate_speed_scaled else w[IDD]
+        rho = np.sqrt(cw.slack_l2)
+        return ops.stack(
+            [
+                np.sqrt(cw.contour_weight) * e_c,
+                np.sqrt(cw.lag_weight) * e_l,
+                np.sqrt(q_v) * (z[IVX] - p[PV]),
+                np.sqrt(cw.accel_weight) * w[IA],
+                np.sqrt(cw.steer_rate_weight) * dd,
+                np.sqrt(cw.lateral_velocity_weight) * z[IVY],
+                *(rho * w[ISIG_T + i] for i in range(NSLACK)),
+            ]
+        )
+
+    def linear_cost(self, z, w, p, ops: Ops = JAX):
+        """rho_1 sum(slacks) - q_p dt v_s (the progress reward of the contouring cost)."""
+        del z, p
+        cw = self.config.cost
+        q_p = cw.progress_weight if cw.kind == "contouring" else 0.0
+        slacks = w[ISIG_T] + w[ISIG_L] + w[ISIG_F] + w[ISIG_S]
+        return cw.slack_l1 * slacks - q_p * self.dt * w[IVS]
+
+    def stage_cost(self, z, w, p, params: VehicleParams, ops: Ops = JAX):
+        """0.5 |R|^2 + linear cost of one stage."""
+        r = self.residuals(z, w, p, params, ops)
+        return 0.5 * _sumsq(r, ops) + self.linear_cost(z, w, p, ops)
+
+    # ------------------------------------------------------------------ constraints
+    def constraints(self, z, w, p, params: VehicleParams, ops: Ops = JAX):
+        """h(z_{k+1}, w_k, p_{k+1}) in the order of ``H_NAMES``; bounds ``h_lower/h_upper``."""
+        c = self.config.constraints
+        ch, ae = params.chassis, params.aero
+        x, u = z[:NV], w[:2]
+        e_c, e_l = self.path_errors(z, p, ops)
+        if c.lateral_limit == "vy":
+            lat = z[IVY]
+        else:
+            lat = slip_angles(x, params, ops)[1]
+        fy_f, fy_r = lateral_forces(x, u, params, ops)
+        fz_f, fz_r = axle_loads(z[IVX], w[IA], params)
+        drag = ae.drag_area_m2 * ae.dynamic_pressure(z[IVX])
+        fx = ch.mass_kg * w[IA] + drag
+        fric = []
+        for fy, fz, tyre in ((fy_f, fz_f, params.tyre_front), (fy_r, fz_r, params.tyre_rear)):
+            fz = ops.fmax(fz, 40.0)
+            peak = 2.0 * tyre.peak_factor(0.5 * fz)
+            fx_axle = fx * fz / (fz_f + fz_r)
+            fric.append((fy / peak) ** 2 + (fx_axle / (c.friction_long_ratio * peak)) ** 2)
+        usage = c.friction_usage**2
+        # Below the kinematic blend the slip angles (and so these forces) mean nothing: the
+        # model follows the kinematic bicycle there, so the ellipse fades out with the same blend.
+        st = params.settings
+        blend = ops.smoothstep(z[IVX], st.blend_speed_low_mps, st.blend_speed_high_mps)
+        fric = [blend * f for f in fric]
+        power = fx * z[IVX] / params.limits.max_power_w - 1.0 if c.power_limit else 0.0 * fx - 1.0
+        b = c.stop_decel_mps2
+        stop = z[IVX] ** 2 / (2.0 * b) - (p[PSEND] - (z[IS] + e_l))
+        return ops.stack(
+            [
+                e_c + w[ISIG_T] + (p[PWR] - c.track_margin_m),
+                e_c - w[ISIG_T] - (p[PWL] - c.track_margin_m),
+                lat + w[ISIG_L] + c.lateral_max,
+                lat - w[ISIG_L] - c.lateral_max,
+                fric[0] - w[ISIG_F] - usage,
+                fric[1] - w[ISIG_F] - usage,
+                power,
+                stop - w[ISIG_S],
+                z[IVX] - self.v_max_mps - w[ISIG_S],
+            ]
+        )
+
+
+def _sumsq(r, ops: Ops):
+    if ops is JAX:
+        return (r * r).sum()
+    import casadi as ca
+
+    return ca.sumsqr(r)

@@ -1,0 +1,206 @@
+"""Sequential quadratic programming with real-time iterations (Diehl, Bock and Schloeder, "A
+real-time iteration scheme for nonlinear optimization in optimal feedback control", SICON 2005).
+
+Each control step linearises the problem of :mod:`festgp.mpc.problem` along the shifted previous
+solution (one jitted, stage-vmapped call: :mod:`festgp.mpc.qp`), gives OSQP the new numbers of a
+QP whose sparsity never changes, warm-started with the previous primal and dual solution, and
+takes the full step. ``iterations > 1`` repeats this (SQP), which converges to the NLP's solution
+(tested against IPOPT). A QP stopped by the iteration cap is still used when its primal residual
+is small (the last ADMM iterate is feasible to that tolerance); anything else is reported as a
+failure and left to the controller's fallbacks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+
+from festgp.mpc.config import Delay, Mapping, Reference, Solver
+from festgp.mpc.problem import OCP
+from festgp.mpc.qp import QPStructure, StagePatterns, make_assembler
+
+S = osqp.SolverStatus
+ACCEPTED = {S.OSQP_SOLVED: "solved", S.OSQP_SOLVED_INACCURATE: "solved inaccurate"}
+CAPPED = S.OSQP_MAX_ITER_REACHED
+TIMED_OUT = S.OSQP_TIME_LIMIT_REACHED
+
+
+_CACHE: dict = {}
+
+
+def _compiled(ocp: OCP, params, sparse: bool):
+    """QP structure and jitted assembler, shared by every solver of the same problem (the
+    compilation takes seconds; delay, mapping, reference and QP settings do not change it)."""
+    cfg = ocp.config
+    key_cfg = dataclasses.replace(
+        cfg,
+        reference=Reference(),
+        delay=Delay(),
+        mapping=Mapping(),
+        solver=Solver(step_regularization=cfg.solver.step_regularization),
+        source="",
+    )
+    key = (key_cfg, id(params), sparse)
+    if key not in _CACHE:
+        stage = StagePatterns.detect(ocp, params) if sparse else StagePatterns.dense()
+        structure = QPStructure.build(ocp.n, stage)
+        _CACHE[key] = (structure, make_assembler(ocp, structure), params)
+    structure, assemble, _ = _CACHE[key]
+    return structure, assemble
+
+
+@dataclass
+class RTIResult:
+    """Outcome of one control step's solve (z, w are the new linearisation point)."""
+
+    ok: bool
+    z: np.ndarray
+    w: np.ndarray
+    status: str
+    qp_iterations: int
+    sqp_iterations: int
+    prim_res: float
+    step_norm: float
+    cost: float
+    solve_ms: float
+    stats: dict = field(default_factory=dict)
+
+
+class RTISolver:
+    """SQP-RTI with a reused OSQP object (see the module docstring)."""
+
+    def __init__(self, ocp: OCP, params, *, sparse: bool = True):
+        self.ocp = ocp
+        self.structure, self.assemble = _compiled(ocp, params, sparse)
+        self._qp: osqp.OSQP | None = None
+        self._y: np.ndarray | None = None
+        self._budget_s = ocp.config.solver.time_budget_ms * 1e-3
+
+    def _settings(self) -> dict:
+        s = self.ocp.config.solver
+        return {
+            "verbose": False,
+            "eps_abs": s.osqp_eps_abs,
+            "eps_rel": s.osqp_eps_rel,
+            "max_iter": s.osqp_max_iter,
+            "rho": s.osqp_rho,
+            "adaptive_rho_interval": s.osqp_adaptive_rho_interval,
+            "polishing": False,
+            "warm_starting": True,
+            "check_termination": 5,
+            "scaled_termination": s.osqp_scaled_termination,
+            "time_limit": self._budget_s,
+        }
+
+    def reset(self) -> None:
+        """Forget the duals (a new run or a plan that was thrown away)."""
+        self._y = None
+
+    def shift_duals(self) -> None:
+        """Shift the stage blocks of the dual vector by one stage (warm start of the next step)."""
+        if self._y is None:
+            return
+        y = self._y.copy()
+        for name, (a, b) in self.structure.rows.items():
+            if name == "x0":
+                continue
+            block = y[a:b].reshape(self.ocp.n, -1)
+            block[:-1] = block[1:].copy()
+            y[a:b] = block.ravel()
+        self._y = y
+
+    def solve(
+        self,
+        zbar,
+        wbar,
+        pstage,
+        x0,
+        a_prev: float,
+        params,
+        iterations: int = 1,
+        tol: float = 0.0,
+        budget_ms: float | None = None,
+    ) -> RTIResult:
+        """``iterations`` SQP iterations from (z_bar, w_bar); stops early when the step in w is
+        below ``tol`` (inf-norm). ``budget_ms`` overrides the configured time budget."""
+        t0 = time.perf_counter()
+        budget_s = self._budget_s if budget_ms is None else budget_ms * 1e-3
+        z, w = np.array(zbar, dtype=float), np.array(wbar, dtype=float)
+        x0 = np.asarray(x0, dtype=float)
+        pstage = np.asarray(pstage, dtype=float)
+        qp_iters, it, status, prim, step, cost = 0, 0, "not run", math.nan, math.nan, math.nan
+        ok = False
+        max_res = self.ocp.config.solver.max_residual
+        for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
+            px, q, ax, lo, hi, info = (
+                np.asarray(v) if not isinstance(v, dict) else v
+                for v in self.assemble(z, w, pstage, x0, a_prev, params)
+            )
+            cost = float(info["cost"])
+            if not (np.all(np.isfinite(px)) and np.all(np.isfinite(ax)) and np.isfinite(q).all()):
+                status, ok = "non-finite linearisation", False
+                break
+            remaining = budget_s - (time.perf_counter() - t0)
+            if remaining <= 0.0:
+                status, ok = "time budget exceeded", False
+                break
+            res = self._qp_solve(px, q, ax, lo, hi, remaining)
+            qp_iters += int(res.info.iter)
+            prim = float(res.info.prim_res)
+            sv = S(res.info.status_val)
+            if sv in ACCEPTED:
+                status, ok = ACCEPTED[sv], True
+            elif sv == CAPPED and math.isfinite(prim) and prim <= max_res:
+                status, ok = "iteration cap (iterate used)", True
+            elif sv == TIMED_OUT:
+                status, ok = "time budget exceeded", False
+            else:
+                status, ok = res.info.status, False
+            if not ok or not np.all(np.isfinite(res.x)):
+                ok = ok and np.all(np.isfinite(res.x))
+                status = status if ok else (status if status != "solved" else "non-finite QP")
+                break
+            self._y = np.array(res.y)
+            dz, dw = self.structure.split(res.x)
+            z, w = z + dz, w + dw
+            w = np.clip(w, self.ocp.w_lower, self.ocp.w_upper)
+            step = float(np.max(np.abs(dw)))
+            if step <= tol:
+                break
+        if not ok:
+            self._y = None
+        return RTIResult(
+            ok=bool(ok),
+            z=z,
+            w=w,
+            status=status,
+            qp_iterations=qp_iters,
+            sqp_iterations=it,
+            prim_res=prim,
+            step_norm=step,
+            cost=cost,
+            solve_ms=(time.perf_counter() - t0) * 1e3,
+        )
+
+    def _qp_solve(self, px, q, ax, lo, hi, time_left_s: float):
+        st = self.structure
+        if self._qp is None:
+            self._qp = osqp.OSQP()
+            p_mat = st.p_pattern.copy()
+            p_mat.data = px
+            a_mat = st.a_pattern.copy()
+            a_mat.data = ax
+            self._qp.setup(p_mat, q, a_mat, lo, hi, **self._settings())
+        else:
+            self._qp.update(q=q, l=lo, u=hi, Px=px, Ax=ax)
+        self._qp.update_settings(time_limit=max(time_left_s, 1e-4))
+        if self._y is not None:
+            self._qp.warm_start(x=np.zeros(st.n_var), y=self._y)
+        else:
+            self._qp.warm_start(x=np.zeros(st.n_var), y=np.zeros(st.n_con))
+        return self._qp.solve(raise_error=False)

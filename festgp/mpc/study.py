@@ -1,0 +1,96 @@
+"""Closed-loop MPC studies shared by ``make bench`` and ``experiments/``: drive a track with the
+RTI controller while recording every solver call, replay the same calls through IPOPT, and
+compare against the baselines on the same plant."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from festgp.mpc.controller import MPCController
+from festgp.physics.params import load_car
+from festgp.sim.config import load_plant_config
+from festgp.sim.plant import DoubleTrackPlant, patches_from_track
+from festgp.sim.runner import run_closed_loop
+
+
+def make_plant(track, plant_file: str = "fest18_real") -> DoubleTrackPlant:
+    cfg = load_plant_config(plant_file)
+    patches = patches_from_track(track, cfg.effects.friction_patches)
+    return DoubleTrackPlant(cfg, load_car(cfg.car_path()), patches=patches)
+
+
+def percentiles(ms) -> dict:
+    ms = np.asarray(ms, dtype=float)
+    if len(ms) == 0:
+        return {}
+    return {
+        "median": float(np.median(ms)),
+        "p99": float(np.percentile(ms, 99)),
+        "max": float(np.max(ms)),
+        "n": len(ms),
+    }
+
+
+def drive(track, controller, plant, laps: int, qss_lap_time_s: float, **kw) -> dict:
+    """run_closed_loop's summary plus the controller's per-step times."""
+    res = run_closed_loop(track, controller, plant, laps=laps, qss_lap_time_s=qss_lap_time_s, **kw)
+    s = dict(res.summary)
+    s["step_ms_all"] = percentiles(res.step_ms[res.step_ms > 0])
+    return s, res
+
+
+def record_solver_calls(controller: MPCController) -> list:
+    """Wrap the controller's solver so that each call's inputs and timing are kept."""
+    calls = []
+    solve = controller.solver.solve
+
+    def recorded(zbar, wbar, pstage, x0, a_prev, params, **kw):
+        res = solve(zbar, wbar, pstage, x0, a_prev, params, **kw)
+        calls.append(
+            {
+                "args": (np.array(zbar), np.array(wbar), np.array(pstage), np.array(x0), a_prev),
+                "ms": res.solve_ms,
+                "ok": res.ok,
+                "w": np.array(res.w),
+            }
+        )
+        return res
+
+    controller.solver.solve = recorded
+    return calls
+
+
+def replay_with_ipopt(controller: MPCController, calls: list, progress=None) -> dict:
+    """Solve the recorded problems to convergence with IPOPT (warm-started primal from the same
+    guess, multipliers from its previous solve shifted): time distribution and the difference of
+    the first command to the RTI one."""
+    from festgp.mpc.ipopt import IpoptSolver
+
+    ip = IpoptSolver(controller.ocp, controller.params)
+    ms, ok, da, dd = [], 0, [], []
+    for i, c in enumerate(calls):
+        z, w, p, x0, a_prev = c["args"]
+        t0 = time.perf_counter()
+        r = ip.solve(z, w, p, x0, a_prev)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        if r.ok:
+            ok += 1
+            if c["ok"]:
+                da.append(abs(r.w[0, 0] - c["w"][0, 0]))
+                dd.append(abs(r.w[0, 1] - c["w"][0, 1]))
+            ip.shift_duals()
+        else:
+            ip.reset()
+        if progress is not None:
+            progress(i + 1, len(calls))
+    return {
+        "solve_ms": percentiles(ms),
+        "solved": ok,
+        "calls": len(calls),
+        "first_command_difference": {
+            "accel_mps2": percentiles(da),
+            "steer_rate_radps": percentiles(dd),
+        },
+    }

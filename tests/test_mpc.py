@@ -1,0 +1,342 @@
+"""The real-time MPC: problem and QP consistency, delay compensation, fallbacks, closed loop.
+
+The solver is compiled once per problem (cached in festgp.mpc.rti), so the controllers built here
+share one compilation. Closed-loop runs are short (a lap or a few seconds).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from festgp.control.base import StateEstimate
+from festgp.mpc.config import MPCConfigError, load_mpc_config
+from festgp.mpc.controller import MPCController
+from festgp.mpc.delay import CommandBuffer, DelayPredictor
+from festgp.mpc.problem import IVS, NW, NZ, OCP
+from festgp.mpc.qp import stage_linearization
+from festgp.mpc.reference import stage_parameters
+from festgp.mpc.rti import RTIResult, RTISolver
+from festgp.physics.dynamic import dynamic_bicycle
+from festgp.physics.integrators import discretize
+from festgp.physics.linear import linear_bicycle
+from festgp.sim.config import load_plant_config
+from festgp.sim.plant import DoubleTrackPlant
+from festgp.sim.runner import run_closed_loop
+from festgp.track import load_track
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_mpc_config()
+
+
+@pytest.fixture(scope="module")
+def ocp(cfg, params):
+    return OCP.build(cfg, params)
+
+
+@pytest.fixture(scope="module")
+def track():
+    return load_track("festgp-trackdrive")
+
+
+@pytest.fixture(scope="module")
+def solver(ocp, params):
+    return RTISolver(ocp, params)
+
+
+def _guess(ocp, track, s0=40.0, v=8.0, noise=0.0, seed=0):
+    n = ocp.n
+    s_abs = s0 + v * ocp.dt * np.arange(n + 1)
+    smp = track.interpolate(s_abs)
+    origin = np.asarray(smp.xy[0])
+    rng = np.random.default_rng(seed)
+    z = np.zeros((n + 1, NZ))
+    z[:, 0:2] = smp.xy - origin
+    z[:, 2] = smp.psi
+    z[:, 3] = v
+    z[:, 7] = s_abs - s0
+    z[:, 4:7] += rng.normal(0, noise * 0.05, (n + 1, 3))
+    w = np.zeros((n, NW))
+    w[:, IVS] = v
+    p = stage_parameters(track, s_abs[1:], np.full(n, 12.0), origin_xy=origin, s_origin=s0)
+    return z, w, p
+
+
+# ------------------------------------------------------------------ configuration
+def test_config_rejects_unknown_keys_and_bad_choices(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("cost: {kind: tracking, contuor_weight: 1.0}\n")
+    with pytest.raises(MPCConfigError, match="contuor_weight"):
+        load_mpc_config(bad)
+    bad.write_text("delay: {mode: sometimes}\n")
+    with pytest.raises(MPCConfigError, match=r"delay\.mode"):
+        load_mpc_config(bad)
+    bad.write_text("horizon: {steps: 1}\n")
+    with pytest.raises(MPCConfigError, match=r"horizon\.steps"):
+        load_mpc_config(bad)
+
+
+def test_default_config_is_the_thesis_horizon(cfg):
+    assert (cfg.horizon.steps, cfg.horizon.dt_s) == (40, 0.05)
+    assert cfg.constraints.lateral_max == 1.5 and cfg.constraints.lateral_limit == "vy"
+
+
+# ------------------------------------------------------------------ model and QP consistency
+def test_rk4_with_two_substeps_follows_a_fine_reference(params):
+    """The MPC's 2-substep RK4 at 50 ms against 1 ms RK4 over 1 s: within 2 % of the yaw rate."""
+    coarse = jax.jit(discretize(dynamic_bicycle, "rk4", 0.05, 2))
+    fine = jax.jit(discretize(dynamic_bicycle, "rk4", 0.001, 1))
+    for v in (2.0, 4.0, 6.0, 12.0, 25.0):
+        x = jnp.array([0.0, 0.0, 0.0, v, 0.0, 0.0, 0.08])
+        u = jnp.array([0.0, 0.0])
+        xc, xf = x, x
+        for _ in range(20):
+            xc = coarse(xc, u, params)
+        for _ in range(1000):
+            xf = fine(xf, u, params)
+        assert abs(float(xc[5] - xf[5])) <= 0.02 * abs(float(xf[5])) + 1e-3, v
+
+
+def test_reduced_tangent_model_jacobian_is_exact(ocp, params):
+    rng = np.random.default_rng(1)
+    lo_z, hi_z = [-5, -5, -3, 0.5, -1, -1, -0.3, -5], [5, 5, 3, 25, 1, 1, 0.3, 5]
+    z = rng.uniform(lo_z, hi_z, (6, NZ))
+    z1 = rng.uniform(lo_z, hi_z, (6, NZ))
+    w = rng.uniform([-5, -1, 0, 0, 0, 0, 0], [5, 1, 20, 1, 1, 1, 1], (6, NW))
+    p = rng.uniform([-5, -5, -3, -0.1, -5, 1, 1, 5, 100], [5, 5, 3, 0.1, 5, 2, 2, 15, 200], (6, 9))
+    _, a, b, *_ = jax.jit(stage_linearization(ocp, params))(z, w, z1, p)
+    full = jax.jit(jax.vmap(jax.jacfwd(lambda zz, ww: ocp.dynamics(zz, ww, params), (0, 1))))
+    for k, (full_a, full_b) in enumerate(zip(*full(z, w), strict=True)):
+        np.testing.assert_allclose(a[k], full_a, atol=1e-12)
+        np.testing.assert_allclose(b[k], full_b[:, :3], atol=1e-12)
+        assert np.all(np.asarray(full_b[:, 3:]) == 0.0)
+
+
+def test_assembled_qp_is_the_linearised_nlp(ocp, params, track, solver):
+    """q.d and A.d predict the first-order change of the NLP cost, constraints and dynamics."""
+    z, w, p = _guess(ocp, track, noise=1.0)
+    w[:, 0] = np.linspace(-2, 2, ocp.n)
+    w[:, 3:] = 0.1
+    px, q, ax, lo, _, _ = solver.assemble(z, w, p, z[0], 0.0, params)
+    st = solver.structure
+    a_mat = st.a_pattern.copy()
+    a_mat.data = np.asarray(ax)
+
+    def nlp(zz, ww):
+        stage = jax.vmap(lambda z1, w1, p1: ocp.stage_cost(z1, w1, p1, params))
+        cons = jax.vmap(lambda z1, w1, p1: ocp.constraints(z1, w1, p1, params))
+        dyn = jax.vmap(lambda z0, w0: ocp.dynamics(z0, w0, params))
+        return (
+            float(jnp.sum(stage(zz[1:], ww, p))),
+            np.asarray(cons(zz[1:], ww, p)),
+            np.asarray(dyn(zz[:-1], ww) - zz[1:]),
+        )
+
+    c0, h0, d0 = nlp(z, w)
+    eps = 1e-6
+    d = np.random.default_rng(2).normal(0, 1, st.n_var) * eps
+    dz, dw = st.split(d)
+    c1, h1, d1 = nlp(z + dz, w + dw)
+    ad = a_mat @ d
+    a, b = st.rows["stage"]
+    assert abs((c1 - c0) - float(np.asarray(q) @ d)) < 1e-3 * abs(c1 - c0) + 1e-10
+    np.testing.assert_allclose(ad[a:b], (h1 - h0).ravel(), atol=1e-2 * eps * 100)
+    a, b = st.rows["dynamics"]
+    np.testing.assert_allclose(ad[a:b], -(d1 - d0).ravel(), atol=1e-3 * eps * 100)
+    np.testing.assert_allclose(np.asarray(lo)[a:b], d0.ravel(), atol=1e-12)
+    p_mat = st.p_pattern.copy()
+    p_mat.data = np.asarray(px)
+    assert sp.tril(p_mat, -1).nnz == 0  # OSQP takes the upper triangle
+
+
+def test_rti_converges_and_respects_bounds(cfg, params, track):
+    ocp = OCP.build(cfg.replace(solver={"time_budget_ms": 1e4}), params)
+    solver = RTISolver(ocp, params)
+    z, w, p = _guess(ocp, track)
+    res = solver.solve(z, w, p, z[0], 0.0, params, iterations=15, tol=1e-4)
+    assert res.ok, res.status
+    assert res.step_norm < 1e-2
+    assert np.all(res.w >= ocp.w_lower - 1e-9) and np.all(res.w <= ocp.w_upper + 1e-9)
+    assert np.all(np.abs(res.z[1:, 6]) <= ocp.steer_max_rad + 1e-3)
+    jerk = np.diff(np.concatenate([[0.0], res.w[:, 0]]))
+    assert np.all(np.abs(jerk) <= ocp.jerk_step_mps2 + 1e-2)
+    # the car accelerates towards the 12 m/s target and stays inside the (soft) track limits
+    assert res.z[-1, 3] > 10.0
+    h = np.array([ocp.constraints(res.z[k + 1], res.w[k], p[k], params) for k in range(ocp.n)])
+    assert np.all(h >= ocp.h_lower - 1e-2) and np.all(h <= ocp.h_upper + 1e-2)
+    assert np.max(res.w[:, 3:]) < 0.05  # slacks (almost) unused
+
+
+# ------------------------------------------------------------------ delay compensation
+def test_command_buffer_returns_the_command_in_force():
+    buf = CommandBuffer()
+    buf.clear(0.1)
+    buf.push(1.0, 2.0, 0.2)
+    buf.push(1.05, -1.0, 0.3)
+    a, d = buf.at([0.9, 1.0, 1.02, 1.2])
+    np.testing.assert_allclose(a, [0.0, 2.0, 2.0, -1.0])
+    np.testing.assert_allclose(d, [0.1, 0.2, 0.2, 0.3])
+
+
+def test_delay_predictor_integrates_the_sent_commands(params):
+    pred = DelayPredictor(params, 0.01)
+    buf = CommandBuffer()
+    buf.clear(0.0)
+    buf.push(0.0, 2.0, 0.0)
+    x = np.array([0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0])
+    out, horizon = pred.predict(x, pose_time_s=0.0, time_s=0.1, actuation_s=0.15, buffer=buf)
+    assert horizon == pytest.approx(0.25)
+    assert out[0] == pytest.approx(10.0 * 0.25 + 0.5 * 2.0 * 0.25**2, rel=1e-3)  # straight line
+    same, h0 = pred.predict(x, 0.1, 0.1, 0.0, buf)
+    assert h0 == 0.0 and np.allclose(same, x)
+
+
+# ------------------------------------------------------------------ fallbacks
+def _estimate(track, t=1.0, v=6.0, **kw):
+    x, y, yaw = track.start_pose
+    base = dict(
+        time_s=t,
+        pose_time_s=t - 0.1,
+        x_m=x,
+        y_m=y,
+        yaw_rad=yaw,
+        vx_mps=v,
+        vy_mps=0.0,
+        yaw_rate_radps=0.0,
+        delta_meas_rad=0.0,
+        delta_cmd_rad=0.0,
+    )
+    base.update(kw)
+    return StateEstimate(**base)
+
+
+@pytest.fixture(scope="module")
+def controller(params, track):
+    c = MPCController(params)
+    c.reset(track)
+    return c
+
+
+def _in_bounds(c, cmd):
+    lo, hi = c.ocp.w_lower, c.ocp.w_upper
+    return (
+        math.isfinite(cmd.accel_mps2)
+        and math.isfinite(cmd.steer_rate_radps)
+        and lo[0] <= cmd.accel_mps2 <= hi[0]
+        and lo[1] <= cmd.steer_rate_radps <= hi[1]
+    )
+
+
+def test_fallbacks_shift_then_brake_and_are_counted(controller, track, monkeypatch):
+    c = controller
+    c.reset(track)
+    cmd = c.step(_estimate(track, 1.0))
+    assert "fault" not in cmd.info and _in_bounds(c, cmd)
+    planned = c.plan_w[1].copy()
+
+    def fail(*args, **kwargs):
+        z = np.full((c.ocp.n + 1, NZ), np.nan)
+        return RTIResult(False, z, np.full((c.ocp.n, NW), np.nan), "injected", 0, 1, 0, 0, 0, 0)
+
+    monkeypatch.setattr(c.solver, "solve", fail)
+    cmds = [c.step(_estimate(track, 1.05 + 0.05 * i)) for i in range(8)]
+    assert all(_in_bounds(c, k) for k in cmds)
+    assert cmds[0].info["fallback"] == 1.0
+    assert cmds[0].accel_mps2 == pytest.approx(planned[0])  # the shifted plan's next command
+    n_shift = c.config.solver.max_shift_fallbacks
+    assert [k.info["fallback"] for k in cmds] == [1.0] * n_shift + [2.0] * (8 - n_shift)
+    assert cmds[-1].accel_mps2 == -c.config.solver.brake_decel_mps2
+    stats = c.statistics()["events"]
+    assert stats["failed: injected"] == 8
+    assert stats["fallback_shift"] == n_shift and stats["fallback_brake"] == 8 - n_shift
+
+
+def test_nan_and_stale_estimates_are_rejected(controller, track):
+    c = controller
+    c.reset(track)
+    c.step(_estimate(track, 1.0))
+    bad = c.step(_estimate(track, 1.05, x_m=float("nan")))
+    stale = c.step(_estimate(track, 1.1, pose_time_s=0.0))
+    for cmd in (bad, stale):
+        assert "fault" in cmd.info and _in_bounds(c, cmd)
+    assert c.statistics()["events"]["rejected_input"] == 2
+
+
+def test_time_overrun_falls_back(params, track):
+    c = MPCController(params, solver={"time_budget_ms": 1e-3, "first_time_budget_ms": 1e-3})
+    c.reset(track)
+    cmds = [c.step(_estimate(track, 1.0 + 0.05 * i)) for i in range(3)]
+    assert all(_in_bounds(c, k) and "fault" in k.info for k in cmds)
+    assert c.statistics()["events"]["failed: time budget exceeded"] == 3
+
+
+# ------------------------------------------------------------------ closed loop
+def _plant(name):
+    from festgp.physics.params import load_car
+
+    cfg = load_plant_config(name)
+    return DoubleTrackPlant(cfg, load_car(cfg.car_path()))
+
+
+@pytest.fixture(scope="module")
+def real_plant():
+    return _plant("fest18_real")
+
+
+def test_mpc_completes_a_lap_on_the_realistic_plant(params, track, real_plant):
+    c = MPCController(params)
+    res = run_closed_loop(track, c, real_plant, laps=1, max_time_s=60.0)
+    s = res.summary
+    assert s["aborted"] is None and s["laps_completed"] == 1
+    assert s["max_abs_lateral_error_m"] < 1.5  # half-width 1.75 m
+    events = s["controller_stats"]["events"]
+    assert events.get("fallback_brake", 0) == 0
+    assert s["lap_times_s"][0] < 30.0  # pure pursuit needs 42.5 s here (make demo)
+
+
+def test_delay_compensation_reduces_tracking_error(params, track, real_plant):
+    """Same plant (150 ms steering dead time, 100 ms SLAM latency), 15 s of driving."""
+    errs = {}
+    for mode in ("predict", "none"):
+        c = MPCController(params, delay={"mode": mode})
+        res = run_closed_loop(track, c, real_plant, laps=1, max_time_s=15.0)
+        errs[mode] = float(np.sqrt(np.mean(res.e_lat**2)))
+    assert errs["predict"] < 0.8 * errs["none"], errs
+
+
+def test_mapping_lap_stops_before_the_path_ends(params):
+    """Acceleration run with only 15 m of path known: v^2 / 2b stays within the known path,
+    and the car comes to rest before the end of the track without leaving it."""
+    track = load_track("acceleration")
+    plant = _plant("ideal")
+    c = MPCController(params, mapping={"enabled": True, "target_speed_mps": 20.0})
+    res = run_closed_loop(track, c, plant, laps=1, max_time_s=40.0)
+    v = res.body[:, 3]
+    assert v.max() < math.sqrt(2 * c.config.constraints.stop_decel_mps2 * 15.0) + 1.0
+    s_end, _, _ = track.project(res.body[-1, :2])
+    assert v[-1] < 0.5 and s_end < track.length
+    assert np.max(np.abs(res.e_lat)) < 1.0
+
+
+def test_linear_mpc_baseline_drives_on_the_same_machinery(params, track):
+    c = MPCController(params, model="linear")
+    assert c.name == "linear-mpc"
+    plant = _plant("ideal")
+    res = run_closed_loop(track, c, plant, laps=1, max_time_s=12.0)
+    assert res.summary["aborted"] in (None, "time limit 12 s")
+    assert np.max(np.abs(res.e_lat)) < 1.5
+
+
+def test_linear_model_matches_the_dynamic_model_at_small_slip(params):
+    x = jnp.array([0.0, 0.0, 0.1, 12.0, 0.02, 0.05, 0.01])
+    u = jnp.array([0.0, 0.0])
+    lin = np.asarray(linear_bicycle(x, u, params))
+    dyn = np.asarray(dynamic_bicycle(x, u, params))
+    np.testing.assert_allclose(lin[4:6], dyn[4:6], rtol=0.1, atol=0.05)
