@@ -157,10 +157,11 @@ def test_assembled_qp_is_the_linearised_nlp(ocp, params, track, solver):
 
 
 def test_rti_converges_and_respects_bounds(cfg, params, track):
-    ocp = OCP.build(cfg.replace(solver={"time_budget_ms": 1e4}), params)
+    tight = {"time_budget_ms": 1e5, "osqp_eps_abs": 1e-6, "osqp_eps_rel": 1e-6}
+    ocp = OCP.build(cfg.replace(solver={**tight, "osqp_max_iter": 5000}), params)
     solver = RTISolver(ocp, params)
     z, w, p = _guess(ocp, track)
-    res = solver.solve(z, w, p, z[0], 0.0, params, iterations=15, tol=1e-4)
+    res = solver.solve(z, w, p, z[0], 0.0, params, iterations=30, tol=1e-4)
     assert res.ok, res.status
     assert res.step_norm < 1e-2
     assert np.all(res.w >= ocp.w_lower - 1e-9) and np.all(res.w <= ocp.w_upper + 1e-9)

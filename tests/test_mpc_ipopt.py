@@ -150,6 +150,7 @@ def test_rti_iterated_to_convergence_matches_ipopt(case, solved, checker, ocp):
     assert ref.status == "Solve_Succeeded"
     assert sqp.ok, sqp.status
     assert ref.prim_res <= FEAS_TOL
+    assert np.all(ref.w >= ocp.w_lower) and np.all(ref.w <= ocp.w_upper)  # original bounds
     for label, res in (("ipopt", ref), ("rti", sqp)):
         viol, _ = checker(res.z, res.w, pstage, x0, 0.0)
         bad = {k: v for k, v in viol.items() if not v <= FEAS_TOL}

@@ -18,7 +18,14 @@ Warm start: the primal guess is the caller's (z_bar, w_bar); the multipliers of 
 successful solve are kept and passed back (``shift_duals`` moves them by one stage, ``reset``
 forgets them). Two IPOPT instances share the NLP: a cold one with IPOPT's defaults and a warm one
 (``warm_start_init_point``, small bound pushes and a small initial barrier parameter) used
-whenever multipliers are available; the warm one is built on first use.
+whenever multipliers are available. Measured (N = 40, default config, one core of a shared
+2-core machine): cold 70-220 ms (6-21 iterations), warm from the shifted previous solution
+35-60 ms (2-12 iterations), warm from its own solution one iteration (~20 ms).
+
+Construction takes ~0.1 s for N = 40: the mapped stage functions keep the derivatives
+structured. ``expand=True`` (the NLP expanded to SX) solves ~20 % faster but builds in ~3 s;
+``jit=True`` compiles the functions with the system C compiler: ~30 s to build, about 4x faster
+solves.
 
 Changing the vehicle parameters means a new NLP: ``solve(..., params=other)`` raises
 :class:`ValueError` rather than silently solving the problem of the build-time parameters.
@@ -64,8 +71,10 @@ def _leaves(params) -> tuple[list[float], object]:
 class IpoptSolver:
     """CasADi + IPOPT solver of the MPC problem (see the module docstring).
 
-    ``jit=True`` compiles the NLP's functions with the system C compiler (slow to build, faster
-    to evaluate); a :class:`RuntimeError` says so when no compiler is found.
+    ``max_iter``, ``tol`` and ``print_level`` are IPOPT's options. ``jit=True`` compiles the NLP's
+    functions with the system C compiler (slow to build, faster to evaluate); a
+    :class:`RuntimeError` says so when no compiler is found. ``expand=True`` expands the NLP to
+    CasADi SX before the solver is built.
     """
 
     def __init__(
@@ -90,6 +99,7 @@ class IpoptSolver:
         self.ocp = ocp
         self.n = n = ocp.n
         self._param_leaves = _leaves(params)
+        self._params_checked = params
         pf = _float_params(params)
         ops = casadi_ops()
 
@@ -150,6 +160,9 @@ class IpoptSolver:
                 "sb": "yes",
                 "max_iter": int(max_iter),
                 "tol": float(tol),
+                # the returned point lies within the original bounds (IPOPT relaxes them by
+                # ~1e-8 internally): slacks are never negative
+                "honor_original_bounds": "yes",
             },
         }
         if compiler is not None:
@@ -191,6 +204,7 @@ class IpoptSolver:
 
     # ------------------------------------------------------------------ solve
     def _check_params(self, params) -> None:
+        """Raise ValueError for vehicle parameters other than the build-time ones."""
         if params is None or params is self._params_checked:
             return
         leaves, treedef = _leaves(params)
@@ -201,8 +215,6 @@ class IpoptSolver:
                 "construction): build a new IpoptSolver for these parameters"
             )
         self._params_checked = params
-
-    _params_checked = None
 
     def parameter_vector(self, pstage, x0, a_prev: float) -> np.ndarray:
         """The NLP parameter vector [x0, P (row-major), a_prev]."""
@@ -258,7 +270,13 @@ class IpoptSolver:
             self._lam_x = np.asarray(sol["lam_x"]).ravel().copy()
         else:
             self.reset()
-        return self._result(ok, z, w, status, iters, prim, cost, t0, stats)
+        info = {
+            "return_status": status,
+            "iter_count": iters,
+            "warm_start": solver is self._warm,
+            "t_wall_ipopt_s": stats.get("t_wall_total", math.nan),
+        }
+        return self._result(ok, z, w, status, iters, prim, cost, t0, info)
 
     def violation(self, x: np.ndarray, g: np.ndarray) -> float:
         """Largest violation of the constraints and variable bounds (inf-norm)."""

@@ -197,6 +197,9 @@ class RTISolver:
             a_mat.data = ax
             self._qp.setup(p_mat, q, a_mat, lo, hi, **self._settings())
         else:
+            # Adaptive rho would otherwise carry over between solves and run away (seen: 1e6),
+            # which makes capped iterates look converged: start every QP from the set rho.
+            self._qp.update_settings(rho=self.ocp.config.solver.osqp_rho)
             self._qp.update(q=q, l=lo, u=hi, Px=px, Ax=ax)
         self._qp.update_settings(time_limit=max(time_left_s, 1e-4))
         if self._y is not None:
