@@ -132,6 +132,7 @@ def bench_mpc(laps: int = 2) -> dict:
     from festgp.mpc.controller import MPCController
     from festgp.mpc.study import drive, make_plant, record_solver_calls, replay_with_ipopt
     from festgp.sim.session import qss_reference
+    from festgp.stats import percentiles
     from festgp.track import load_track
 
     if not FSG_TRACK.exists():
@@ -155,7 +156,7 @@ def bench_mpc(laps: int = 2) -> dict:
             "track_limit_violations": s["track_limit_violations"],
             "max_abs_lateral_error_m": s["max_abs_lateral_error_m"],
             "controller_step_ms": s["step_time_ms"],
-            "rti_solve_ms": _pct(rti_ms),
+            "rti_solve_ms": percentiles(rti_ms),
             "stats": s["controller_stats"],
             "aborted": s["aborted"],
         },
@@ -173,15 +174,6 @@ def bench_mpc(laps: int = 2) -> dict:
             "aborted": b["aborted"],
         }
     return out
-
-
-def _pct(ms) -> dict:
-    ms = np.asarray(ms, dtype=float)
-    return {
-        "median": float(np.median(ms)),
-        "p99": float(np.percentile(ms, 99)),
-        "max": float(np.max(ms)),
-    }
 
 
 def _table(results: dict) -> str:

@@ -33,6 +33,14 @@ def params(car):
 
 
 @pytest.fixture(scope="session")
+def track():
+    """The built-in festgp-trackdrive layout (read-only)."""
+    from festgp.track import load_track
+
+    return load_track("festgp-trackdrive")
+
+
+@pytest.fixture(scope="session")
 def dyn_rk4_50ms():
     """Jitted RK4 step of the dynamic bicycle at the MPC's dt = 50 ms (4 substeps)."""
     from festgp.physics.dynamic import dynamic_bicycle

@@ -42,11 +42,6 @@ def ocp(cfg, params):
 
 
 @pytest.fixture(scope="module")
-def track():
-    return load_track("festgp-trackdrive")
-
-
-@pytest.fixture(scope="module")
 def solver(ocp, params):
     return RTISolver(ocp, params)
 

@@ -33,7 +33,6 @@ from festgp.mpc.problem import (
 )
 from festgp.mpc.reference import stage_parameters
 from festgp.mpc.rti import RTISolver
-from festgp.track import load_track
 
 N = 20
 FEAS_TOL = 1e-6  # dynamics defect, stage constraints, boxes (IPOPT relaxes bounds by ~1e-8)
@@ -68,11 +67,6 @@ def ocp(params):
         },
     )
     return OCP.build(cfg, params)
-
-
-@pytest.fixture(scope="module")
-def track():
-    return load_track("festgp-trackdrive")
 
 
 @pytest.fixture(scope="module")

@@ -30,10 +30,29 @@ from festgp.control.baselines import lookahead_point, pure_pursuit_curvature, to
 from festgp.control.speed import SpeedTarget, qss_car_from_params
 from festgp.mpc.config import MPCConfig, load_mpc_config
 from festgp.mpc.delay import CommandBuffer, DelayPredictor
-from festgp.mpc.problem import IA, IDD, IDELTA, IPSI, IR, IS, IVS, IVX, IVY, IX, IY, NW, NZ, OCP
+from festgp.mpc.problem import (
+    IA,
+    IDD,
+    IDELTA,
+    IPSI,
+    IR,
+    IS,
+    IVS,
+    IVX,
+    IVY,
+    IX,
+    IY,
+    NP,
+    NW,
+    NZ,
+    OCP,
+    PV,
+)
 from festgp.mpc.reference import known_path_end, stage_parameters
 from festgp.mpc.rti import RTIResult, RTISolver
+from festgp.physics.ops import NUMPY
 from festgp.physics.params import VehicleParams
+from festgp.stats import percentiles
 from festgp.track.geometry import Track
 
 TWO_PI = 2.0 * math.pi
@@ -110,7 +129,7 @@ class MPCController:
         if self.solver_kind == "rti":
             n = self.ocp.n
             z, w = np.zeros((n + 1, NZ)), np.zeros((n, NW))
-            p = np.zeros((n, 9))
+            p = np.zeros((n, NP))
             jax_out = self.solver.assemble(z, w, p, z[0], 0.0, self.params)
             np.asarray(jax_out[0])
         x = np.zeros(7)
@@ -284,11 +303,11 @@ class MPCController:
             rate = (float(res.z[k + 1, IDELTA]) - est.delta_cmd_rad) * self.rate_hz
         else:
             rate = float(res.w[k, IDD])
-        e_c = _contour_error(res.z[1], pstage[0])
+        e_c = float(OCP.path_errors(res.z[1], pstage[0], NUMPY)[0])
         info = {
             "s_m": s0 % self.track.length if self.track.closed else s0,
             "e_lat_m": e_c,
-            "v_target_mps": float(pstage[0, 7]),
+            "v_target_mps": float(pstage[0, PV]),
             "v_plan_end_mps": float(res.z[-1, IVX]),
             "qp_iterations": float(res.qp_iterations),
             "sqp_iterations": float(res.sqp_iterations),
@@ -301,18 +320,6 @@ class MPCController:
     # ------------------------------------------------------------------ report
     def statistics(self) -> dict:
         """Solver and fallback counts for ``summary.json``."""
-        it = np.asarray(self.qp_iterations, dtype=float)
-        ms = np.asarray(self.solve_ms, dtype=float)
-
-        def pct(v):
-            if len(v) == 0:
-                return {}
-            return {
-                "median": float(np.median(v)),
-                "p99": float(np.percentile(v, 99)),
-                "max": float(np.max(v)),
-            }
-
         return {
             "solver": self.solver_kind,
             "model": self.config.model,
@@ -320,14 +327,6 @@ class MPCController:
             "delay_mode": self.config.delay.mode,
             "mapping": self.config.mapping.enabled,
             "events": dict(sorted(self.events.items())),
-            "qp_iterations": pct(it),
-            "solve_ms": pct(ms),
+            "qp_iterations": percentiles(self.qp_iterations),
+            "solve_ms": percentiles(self.solve_ms),
         }
-
-
-def _contour_error(z, p) -> float:
-    """e_c of a state against its stage parameters (numpy)."""
-    from festgp.mpc.problem import OCP as _OCP
-    from festgp.physics.ops import NUMPY
-
-    return float(_OCP.path_errors(z, p, NUMPY)[0])

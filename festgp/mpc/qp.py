@@ -197,9 +197,11 @@ def stage_linearization(ocp: OCP, params):
             lin = ocp.linear_cost(zz, ww, p)
             return r, h, lin
 
-        zw = jnp.concatenate([z1, w])
-        r, h, _ = both(zw)
-        jr, jh, glin = jax.jacfwd(both)(zw)
+        def with_values(zw):
+            out = both(zw)
+            return out, out
+
+        (jr, jh, glin), (r, h, _) = jax.jacfwd(with_values, has_aux=True)(jnp.concatenate([z1, w]))
         return r, h, jr, jh, glin
 
     def per_stage(z, w, z1, p):

@@ -137,10 +137,8 @@ class RTISolver:
         ok = False
         max_res = self.ocp.config.solver.max_residual
         for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
-            px, q, ax, lo, hi, info = (
-                np.asarray(v) if not isinstance(v, dict) else v
-                for v in self.assemble(z, w, pstage, x0, a_prev, params)
-            )
+            *arrays, info = self.assemble(z, w, pstage, x0, a_prev, params)
+            px, q, ax, lo, hi = (np.asarray(v) for v in arrays)
             cost = float(info["cost"])
             if not (np.all(np.isfinite(px)) and np.all(np.isfinite(ax)) and np.isfinite(q).all()):
                 status, ok = "non-finite linearisation", False
@@ -161,9 +159,9 @@ class RTISolver:
                 status, ok = "time budget exceeded", False
             else:
                 status, ok = res.info.status, False
-            if not ok or not np.all(np.isfinite(res.x)):
-                ok = ok and np.all(np.isfinite(res.x))
-                status = status if ok else (status if status != "solved" else "non-finite QP")
+            if ok and not np.all(np.isfinite(res.x)):
+                status, ok = "non-finite QP", False
+            if not ok:
                 break
             self._y = np.array(res.y)
             dz, dw = self.structure.split(res.x)

@@ -13,6 +13,7 @@ from festgp.physics.params import load_car
 from festgp.sim.config import load_plant_config
 from festgp.sim.plant import DoubleTrackPlant, patches_from_track
 from festgp.sim.runner import run_closed_loop
+from festgp.stats import percentiles
 
 
 def make_plant(track, plant_file: str = "fest18_real") -> DoubleTrackPlant:
@@ -21,23 +22,11 @@ def make_plant(track, plant_file: str = "fest18_real") -> DoubleTrackPlant:
     return DoubleTrackPlant(cfg, load_car(cfg.car_path()), patches=patches)
 
 
-def percentiles(ms) -> dict:
-    ms = np.asarray(ms, dtype=float)
-    if len(ms) == 0:
-        return {}
-    return {
-        "median": float(np.median(ms)),
-        "p99": float(np.percentile(ms, 99)),
-        "max": float(np.max(ms)),
-        "n": len(ms),
-    }
-
-
 def drive(track, controller, plant, laps: int, qss_lap_time_s: float, **kw) -> dict:
     """run_closed_loop's summary plus the controller's per-step times."""
     res = run_closed_loop(track, controller, plant, laps=laps, qss_lap_time_s=qss_lap_time_s, **kw)
     s = dict(res.summary)
-    s["step_ms_all"] = percentiles(res.step_ms[res.step_ms > 0])
+    s["step_ms_all"] = percentiles(res.step_ms[res.step_ms > 0], count=True)
     return s, res
 
 
@@ -86,11 +75,11 @@ def replay_with_ipopt(controller: MPCController, calls: list, progress=None) -> 
         if progress is not None:
             progress(i + 1, len(calls))
     return {
-        "solve_ms": percentiles(ms),
+        "solve_ms": percentiles(ms, count=True),
         "solved": ok,
         "calls": len(calls),
         "first_command_difference": {
-            "accel_mps2": percentiles(da),
-            "steer_rate_radps": percentiles(dd),
+            "accel_mps2": percentiles(da, count=True),
+            "steer_rate_radps": percentiles(dd, count=True),
         },
     }

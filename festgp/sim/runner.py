@@ -22,6 +22,7 @@ import numpy as np
 from festgp.control.base import Command, Controller
 from festgp.sim.metrics import RunMetrics
 from festgp.sim.sensors import Estimator, SensorSuite
+from festgp.stats import percentiles
 
 
 @dataclass
@@ -37,16 +38,6 @@ class RunResult:
     e_lat: np.ndarray
     step_ms: np.ndarray
     info: list = field(default_factory=list)
-
-
-def _percentiles(ms: np.ndarray) -> dict:
-    if len(ms) == 0:
-        return {"median": math.nan, "p99": math.nan, "max": math.nan}
-    return {
-        "median": float(np.median(ms)),
-        "p99": float(np.percentile(ms, 99)),
-        "max": float(np.max(ms)),
-    }
 
 
 def run_closed_loop(
@@ -159,7 +150,7 @@ def run_closed_loop(
         {
             "controller": controller.name,
             "laps_requested": laps,
-            "step_time_ms": _percentiles(step_ms),
+            "step_time_ms": percentiles(step_ms, nan_when_empty=True),
             "deadline_misses": deadline_misses,
             "control_rate_hz": controller.rate_hz,
             "qss_lap_time_s": qss_lap_time_s,
