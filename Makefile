@@ -8,6 +8,7 @@ STAMP := $(VENV)/.stamp-install
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 42
 export MPLBACKEND := Agg
+export OPENBLAS_NUM_THREADS := 1
 
 .PHONY: venv test demo bench lint format clean
 

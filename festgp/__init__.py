@@ -4,6 +4,13 @@ Importing festgp switches JAX to 64-bit floats: system identification, the GP's 
 factorisations and the MPC's QPs all need double precision.
 """
 
+import os
+
+# One OpenBLAS thread: the control loop is single-threaded, and on a 2-core machine under load
+# OpenBLAS's worker threads turned 0.06 ms triangular solves into 8-12 ms (measured by the GP
+# work). Effective when festgp is imported before numpy; the Makefile and CI set it too.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import jax
 
 jax.config.update("jax_enable_x64", True)

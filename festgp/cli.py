@@ -132,6 +132,45 @@ def validate(
     typer.echo(f"written {folder}")
 
 
+@app.command()
+def replay(
+    bag: Path = typer.Option(..., help="bag folder to feed through the controller (open loop)"),
+    out: Path = typer.Option(None, help="bag folder for what it would have commanded"),
+    track: str = typer.Option("festgp-trackdrive", help="the known track the run drove"),
+    controller: str = typer.Option("mpc", help="mpc | pure-pursuit | stanley"),
+    mpc_config: Path = typer.Option(None, help="MPC YAML (default data/mpc/default.yaml)"),
+    car: Path = CAR_OPTION,
+) -> None:
+    """Bag replay: the car's control loop on a recorded run; writes OUT and prints a summary."""
+    import json
+
+    from rich.progress import Progress
+
+    from festgp.can.rack import RackMap
+    from festgp.onboard.loop import ControlLoop
+    from festgp.onboard.replay import replay_bag
+    from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+    from festgp.sim.session import make_controller
+    from festgp.track import load_track
+
+    car_obj = load_car(car or DEFAULT_CAR_FILE)
+    options = {"config": str(mpc_config)} if mpc_config and controller == "mpc" else {}
+    ctrl = make_controller(controller, car_obj.params, **options)
+    loop = ControlLoop(ctrl, car_obj, track=load_track(track))
+    rack = RackMap.from_car(car_obj)
+    with Progress(transient=True) as bar:
+        task = bar.add_task("replay", total=None)
+        summary = replay_bag(
+            loop,
+            bag,
+            out,
+            rack_of=rack.rack_m,
+            overwrite=True,
+            progress=lambda done, _: bar.update(task, completed=done),
+        )
+    typer.echo(json.dumps(summary, indent=1))
+
+
 def main() -> None:
     """Console entry point: festgp errors become one clear line and exit code 2."""
     try:

@@ -20,18 +20,20 @@ constraints:
   accel_min_mps2: -10.0
   accel_max_mps2: 6.0
   jerk_max_mps3: 80.0
-  track_margin_m: 1.0              # half the car's width (0.6 m) plus 0.4 m to the cone line
+  track_margin_m: 1.2              # half the car's width (0.6 m) plus 0.6 m to the cone line
+                                   # (1.0 hit cones on FSG with the biased, delayed plant)
   lateral_limit: vy
   lateral_max: 1.5                 # thesis 5.2.8: |v_y| <= 1.5 m/s
   friction_usage: 0.9
   friction_long_ratio: 1.0
   power_limit: true
   stop_decel_mps2: 6.0
-reference: {speed_caution: 0.8}    # target speed: 0.8 x the QSS profile (tracking cost)
+reference: {speed_caution: 0.75}   # target speed: 0.75 x the QSS profile (tracking cost);
+                                   # 0.8 slid (v_y 2.7 m/s) and hit cones on FSG, fest18_real
 solver:
   sqp_iterations: 1
   first_iterations: 8
-  osqp_max_iter: 150
+  osqp_max_iter: 1000              # the time budget is the real cap; 150 left FSG corners unsolved
   # Measured on QPs dumped from closed-loop laps (ideal plant): the OSQP defaults (rho 0.1,
   # eps 1e-4) needed 100-600 ADMM iterations; rho 0.01, eps 1e-3 with scaled termination and a
   # proximal step term of 0.1 need 15-35.

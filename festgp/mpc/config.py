@@ -60,7 +60,7 @@ class Constraints:
     accel_min_mps2: float = -10.0
     accel_max_mps2: float = 6.0
     jerk_max_mps3: float = 80.0
-    track_margin_m: float = 1.0
+    track_margin_m: float = 1.2
     lateral_limit: str = "vy"  # "vy" (m/s) or "slip" (rear slip angle, rad)
     lateral_max: float = 1.5
     friction_usage: float = 0.9
@@ -74,7 +74,7 @@ class Constraints:
 class Reference:
     """Target speed of the tracking cost: ``speed_caution`` x the QSS speed profile."""
 
-    speed_caution: float = 0.8
+    speed_caution: float = 0.75
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ class Solver:
 
     sqp_iterations: int = 1
     first_iterations: int = 8
-    osqp_max_iter: int = 150
+    osqp_max_iter: int = 1000
     osqp_eps_abs: float = 1e-3
     osqp_eps_rel: float = 1e-3
     osqp_rho: float = 0.01

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from festgp.mpc.config import MPCConfig
-from festgp.physics.dynamic import axle_loads, dynamic_bicycle, lateral_forces, slip_angles
+from festgp.physics.dynamic import axle_loads, dynamic_bicycle, slip_angles
 from festgp.physics.integrators import discretize
 from festgp.physics.linear import linear_bicycle
 from festgp.physics.ops import JAX, Ops
@@ -168,16 +168,21 @@ class OCP:
         """h(z_{k+1}, w_k, p_{k+1}) in the order of ``H_NAMES``; bounds ``h_lower/h_upper``."""
         c = self.config.constraints
         ch, ae = params.chassis, params.aero
-        x, u = z[:NV], w[:2]
+        x = z[:NV]
         e_c, e_l = self.path_errors(z, p, ops)
         if c.lateral_limit == "vy":
             lat = z[IVY]
         else:
             lat = slip_angles(x, params, ops)[1]
-        fy_f, fy_r = lateral_forces(x, u, params, ops)
         fz_f, fz_r = axle_loads(z[IVX], w[IA], params)
         drag = ae.drag_area_m2 * ae.dynamic_pressure(z[IVX])
         fx = ch.mass_kg * w[IA] + drag
+        # Friction ellipse per axle on the forces the motion needs (g-g diagram): the lateral
+        # force m v_x r split by the static moment balance. Unlike the slip-angle forces it is
+        # meaningful at every speed (the kinematic blend included) and smooth, so the ellipse
+        # holds from standstill and the QP stays well conditioned.
+        f_lat = ch.mass_kg * z[IVX] * z[IR]
+        fy_f, fy_r = f_lat * ch.lr_m / ch.wheelbase_m, f_lat * ch.lf_m / ch.wheelbase_m
         fric = []
         for fy, fz, tyre in ((fy_f, fz_f, params.tyre_front), (fy_r, fz_r, params.tyre_rear)):
             fz = ops.fmax(fz, 40.0)
@@ -185,11 +190,6 @@ class OCP:
             fx_axle = fx * fz / (fz_f + fz_r)
             fric.append((fy / peak) ** 2 + (fx_axle / (c.friction_long_ratio * peak)) ** 2)
         usage = c.friction_usage**2
-        # Below the kinematic blend the slip angles (and so these forces) mean nothing: the
-        # model follows the kinematic bicycle there, so the ellipse fades out with the same blend.
-        st = params.settings
-        blend = ops.smoothstep(z[IVX], st.blend_speed_low_mps, st.blend_speed_high_mps)
-        fric = [blend * f for f in fric]
         power = fx * z[IVX] / params.limits.max_power_w - 1.0 if c.power_limit else 0.0 * fx - 1.0
         b = c.stop_decel_mps2
         stop = z[IVX] ** 2 / (2.0 * b) - (p[PSEND] - (z[IS] + e_l))

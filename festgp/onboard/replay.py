@@ -1,0 +1,126 @@
+"""Open-loop bag replay: feed a recorded rosbag2 through the car's control loop and record what
+it would have commanded.
+
+Messages are delivered at their log (arrival) time, as the node would have received them; the
+loop ticks at its rate on the same timeline. The output bag holds ``/control/command`` (what the
+loop commanded, at each tick), ``/control/diagnostics`` (mode, fault, solve time) and a copy of the
+inputs, so a reviewer sees the inputs and the decisions side by side. When the input bag holds the
+commands that were actually sent, :func:`replay_bag` also reports how far the replayed ones are
+from them (the loop sees the same inputs, not the same history: the plant did not react to the
+replayed commands).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from festgp.logs import topics as T
+from festgp.logs.bag import BagRecorder, iter_raw, verify_bag
+from festgp.onboard import messages as M
+from festgp.onboard.loop import ControlLoop
+from festgp.stats import percentiles
+
+INPUTS = (T.SLAM_ODOM, T.IMU, T.STEERING)
+
+
+def replay_bag(
+    loop: ControlLoop,
+    bag: str | Path,
+    out: str | Path | None = None,
+    *,
+    rack_of=None,
+    progress=None,
+    overwrite: bool = False,
+) -> dict:
+    """Replay ``bag`` through ``loop`` (activated here); write ``out`` when given.
+
+    ``rack_of(delta_rad) -> rack_m`` fills the rack column of the recorded commands (NaN without
+    it); ``progress(done_s, total_s)`` is called once per tick. Returns a summary: ticks by mode,
+    the loop's events, the step-time distribution and, when the bag has them, the differences to
+    the recorded commands.
+    """
+    bag = Path(bag)
+    verify_bag(bag)
+    rate = loop.config.rate_hz
+    period = 1.0 / rate
+    recorded = []
+    rec = BagRecorder(out, metadata={"replay_of": str(bag)}, overwrite=overwrite) if out else None
+    loop.activate()
+    next_tick = None
+    t_first = t_last = None
+    modes = {"drive": 0, "safe": 0, "idle": 0}
+    ticks = []
+    step_ms = []
+
+    def tick_until(t_s: float):
+        nonlocal next_tick
+        while next_tick is not None and next_tick <= t_s:
+            t0 = time.perf_counter()
+            o = loop.tick(next_tick)
+            step_ms.append((time.perf_counter() - t0) * 1e3)
+            modes[o.mode] += 1
+            ticks.append((next_tick, o.accel_mps2, o.steer_rate_radps, o.delta_cmd_rad))
+            if rec is not None:
+                rack = rack_of(o.delta_cmd_rad) if rack_of else math.nan
+                rec.command(next_tick, o.accel_mps2, o.steer_rate_radps, o.delta_cmd_rad, rack)
+                rec.diagnostics(
+                    next_tick,
+                    {"mode": o.mode, "fault": o.fault or "", "solve_ms": float(o.solve_ms)},
+                    level=0 if o.mode == "drive" else 2,
+                )
+            if progress is not None:
+                progress(next_tick - t_first, None)
+            next_tick += period
+
+    try:
+        for topic, log_ns, msg in iter_raw(bag, (*INPUTS, T.COMMAND)):
+            t = log_ns * 1e-9
+            if t_first is None:
+                t_first, next_tick = t, t + period
+            t_last = t
+            tick_until(t)
+            if topic == T.SLAM_ODOM:
+                vals = M.odometry_values(msg)
+                loop.odometry(t, *vals)
+                if rec is not None and all(math.isfinite(v) for v in vals[1:5]):
+                    st, x, y, yaw, vx, vy, r = vals
+                    vy = 0.0 if not math.isfinite(vy) else vy
+                    rec.slam_odom(st, t, x, y, yaw, vx, vy, r)
+            elif topic == T.IMU:
+                loop.imu_sample(t, *M.imu_values(msg))
+            elif topic == T.STEERING:
+                loop.steering(t, *M.steering_angle(msg))
+            elif topic == T.COMMAND:
+                recorded.append(
+                    (
+                        M.stamp_s(msg),
+                        M.joint_value(msg, T.COMMAND_FIELDS[0]),
+                        M.joint_value(msg, T.COMMAND_FIELDS[1]),
+                    )
+                )
+    finally:
+        if rec is not None:
+            rec.close()
+    summary = {
+        "bag": str(bag),
+        "duration_s": (t_last - t_first) if t_first is not None else 0.0,
+        "ticks": modes,
+        "events": dict(sorted(loop.events.items())),
+        "step_ms": percentiles(step_ms, count=True),
+    }
+    if recorded and ticks:
+        rt = np.asarray(recorded)
+        tk = np.asarray(ticks)
+        a_rec = np.interp(tk[:, 0], rt[:, 0], rt[:, 1])
+        r_rec = np.interp(tk[:, 0], rt[:, 0], rt[:, 2])
+        summary["vs_recorded"] = {
+            "accel_abs_diff_mps2": percentiles(np.abs(tk[:, 1] - a_rec), count=True),
+            "steer_rate_abs_diff_radps": percentiles(np.abs(tk[:, 2] - r_rec), count=True),
+        }
+    if out:
+        summary["out"] = str(out)
+    return summary

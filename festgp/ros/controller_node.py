@@ -1,0 +1,264 @@
+"""The car's controller node (rclpy lifecycle node) over :class:`festgp.onboard.loop.ControlLoop`.
+
+Topics (standard messages only; the layout is the run-log table, :mod:`festgp.logs.topics`):
+
+======================== =============================== ===========================================
+in  ``/slam/odom``        nav_msgs/Odometry               pose (map) + body twist; v_y unobserved
+                                                          (covariance >= 1e6) -> the lateral KF
+in  ``/imu/data``         sensor_msgs/Imu                 yaw rate, accelerations
+in  ``/vehicle/steering`` sensor_msgs/JointState          ``bicycle_angle`` (rad) from the rack
+in  ``/planning/centerline`` nav_msgs/Path (latched)      centre line, when no ``track`` is set
+out ``/control/plan``     nav_msgs/Path                   the MPC's predicted trajectory
+out ``/control/markers``  visualization_msgs/MarkerArray  the plan as a line strip
+out ``/control/command``  sensor_msgs/JointState          acceleration, steering_rate,
+                                                          steering_angle, rack (as the bag table)
+out ``/control/diagnostics`` diagnostic_msgs/DiagnosticArray solve time, mode, fault, fallbacks
+======================== =============================== ===========================================
+
+Inputs use the sensor-data QoS (best effort, depth 5); the path is reliable + transient local.
+Commands leave on CAN (:mod:`festgp.can`), at the timer's rate (``rate_hz``, 20 Hz).
+
+Lifecycle: ``configure`` loads the car, builds the MPC and compiles it (seconds, before the car may
+move) and opens the bus; ``activate`` lets commands out; ``deactivate`` sends safe-stop frames;
+``cleanup``/``shutdown`` close the bus. With ``autostart`` the node configures and activates
+itself (the CLI's default).
+"""
+
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry, Path
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import Imu, JointState
+from visualization_msgs.msg import MarkerArray
+
+from festgp.can.bus import CanConfig
+from festgp.can.output import CommandSender, DriveCommand
+from festgp.logs import topics as T
+from festgp.onboard import messages as M
+from festgp.onboard.lateral_kf import LateralKFConfig
+from festgp.onboard.loop import ControlLoop, LoopConfig
+from festgp.ros import convert as C
+
+PATH_TOPIC = "/planning/centerline"
+PLAN_TOPIC = "/control/plan"
+MARKER_TOPIC = "/control/markers"
+
+PARAMETERS = {
+    "rate_hz": 20.0,
+    "car_file": "",
+    "track": "",
+    "controller": "mpc",
+    "mpc_config": "default",
+    "delay_mode": "predict",
+    "pose_timeout_s": 0.35,
+    "safe_decel_mps2": 4.0,
+    "use_odometry_velocity": True,
+    "path_half_width_m": 1.5,
+    "can_interface": "virtual",
+    "can_channel": "festgp",
+    "can_bitrate": 500000,
+    "can_watchdog_s": 0.25,
+    "autostart": False,
+}
+"""ROS parameters and their defaults (a ``--params-file`` YAML may set any of them)."""
+
+LATCHED = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+
+
+class ControllerNode(LifecycleNode):
+    """See the module docstring. ``bus_factory(config, can_filters) -> can.BusABC`` replaces
+    ``can.Bus`` for the output (tests: a bus that fails)."""
+
+    def __init__(self, name: str = "festgp_controller", *, bus_factory=None, **kwargs):
+        super().__init__(name, **kwargs)
+        for key, value in PARAMETERS.items():
+            self.declare_parameter(key, value)
+        self.loop: ControlLoop | None = None
+        self.output: CommandSender | None = None
+        self._bus_factory = bus_factory
+        self._timer = None
+        self._subs = []
+        self.tick_ms: list[float] = []
+        self.last_output = None
+
+    def p(self, name: str):
+        return self.get_parameter(name).value
+
+    def now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._build()
+        except Exception as exc:  # a bad parameter or file: refuse to configure, say why
+            self.get_logger().error(f"configure failed: {type(exc).__name__}: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def _build(self) -> None:
+        from festgp.mpc.controller import MPCController
+        from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+        from festgp.sim.session import make_controller
+        from festgp.track import load_track
+
+        t0 = time.perf_counter()
+        car = load_car(self.p("car_file") or DEFAULT_CAR_FILE)
+        rate = float(self.p("rate_hz"))
+        kind = self.p("controller")
+        if kind == "mpc":
+            ctrl = MPCController(
+                car.params, self.p("mpc_config"), delay={"mode": self.p("delay_mode")}, rate_hz=rate
+            )
+        else:
+            ctrl = make_controller(kind, car.params)
+        cfg = LoopConfig(
+            rate_hz=rate,
+            pose_timeout_s=float(self.p("pose_timeout_s")),
+            safe_decel_mps2=float(self.p("safe_decel_mps2")),
+            use_odometry_velocity=bool(self.p("use_odometry_velocity")),
+            path_half_width_m=float(self.p("path_half_width_m")),
+            lateral_kf=LateralKFConfig(),
+        )
+        track = load_track(self.p("track")) if self.p("track") else None
+        self.loop = ControlLoop(ctrl, car, cfg, track=track)
+        can_cfg = CanConfig(
+            interface=self.p("can_interface"),
+            channel=self.p("can_channel"),
+            bitrate=int(self.p("can_bitrate")),
+            send_rate_hz=2.0 * rate,
+            watchdog_s=float(self.p("can_watchdog_s")),
+            safe_stop_decel_mps2=float(self.p("safe_decel_mps2")),
+        )
+        self.output = CommandSender(can_cfg, car, bus_factory=self._bus_factory)
+        sensor = qos_profile_sensor_data
+        self._subs = [
+            self.create_subscription(Odometry, T.SLAM_ODOM, self._on_odom, sensor),
+            self.create_subscription(Imu, T.IMU, self._on_imu, sensor),
+            self.create_subscription(JointState, T.STEERING, self._on_steering, sensor),
+            self.create_subscription(Path, PATH_TOPIC, self._on_path, LATCHED),
+        ]
+        self.pub_plan = self.create_publisher(Path, PLAN_TOPIC, 5)
+        self.pub_markers = self.create_publisher(MarkerArray, MARKER_TOPIC, 5)
+        self.pub_command = self.create_publisher(JointState, T.COMMAND, 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, T.DIAGNOSTICS, 10)
+        self._timer = self.create_timer(1.0 / rate, self._on_timer)
+        self.get_logger().info(
+            f"configured {ctrl.name} at {rate:g} Hz in {time.perf_counter() - t0:.1f} s "
+            f"(track: {track.name if track else 'from ' + PATH_TOPIC})"
+        )
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.loop.activate()
+        self.get_logger().info("active: commands enabled")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.loop.deactivate()
+        if self.output is not None:
+            self.output.safe_stop(self.now_s(), "deactivated")
+        self.get_logger().info("inactive: safe stop sent")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.output is not None and self.loop is not None and self.loop.active:
+            self.output.safe_stop(self.now_s(), "shutdown")
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def destroy_node(self):
+        self._teardown()
+        return super().destroy_node()
+
+    def _teardown(self) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        if self.output is not None:
+            self.output.close()
+            self.output = None
+
+    # ------------------------------------------------------------------ inputs
+    def _on_odom(self, msg) -> None:
+        now = self.now_s()
+        if self.loop.odometry(now, *M.odometry_values(msg)):
+            self.output.mark_state(now)
+
+    def _on_imu(self, msg) -> None:
+        self.loop.imu_sample(self.now_s(), *M.imu_values(msg))
+
+    def _on_steering(self, msg) -> None:
+        self.loop.steering(self.now_s(), *M.steering_angle(msg))
+
+    def _on_path(self, msg) -> None:
+        if not self.loop.path(M.path_points(msg)):
+            why = self.loop.last_path_error or "too few or non-finite points"
+            self.get_logger().warning(f"path rejected ({len(msg.poses)} poses): {why}")
+
+    # ------------------------------------------------------------------ the timer
+    def _on_timer(self) -> None:
+        t0 = time.perf_counter()
+        now = self.now_s()
+        out = self.loop.tick(now)
+        self.last_output = out
+        if out.mode == "idle":
+            return
+        if out.mode == "drive":
+            cmd = DriveCommand(
+                out.accel_mps2, out.target_speed_mps, out.delta_cmd_rad, out.steer_rate_radps
+            )
+            self.output.send(cmd, now)
+        else:
+            self.output.safe_stop(now, out.fault or "safe")
+        self.output.tick(now)
+        self.output.send_status(
+            now, out.solve_ms * 1e-3, self.loop.events.get("controller fallback", 0)
+        )
+        if out.new_fault and out.fault:
+            self.get_logger().warning(f"safe stop: {out.fault}")
+        elif out.new_fault:
+            self.get_logger().info(f"driving again (was: {out.info.get('recovered_from')})")
+        stamp = C.time_msg(now)
+        rack = self.output.rack_map.rack_m(out.delta_cmd_rad)
+        self.pub_command.publish(
+            C.joint_state(
+                stamp,
+                T.COMMAND_FIELDS,
+                (out.accel_mps2, out.steer_rate_radps, out.delta_cmd_rad, rack),
+            )
+        )
+        if out.plan_xy is not None and out.mode == "drive":
+            self.pub_plan.publish(C.path_msg(out.plan_xy, stamp))
+            self.pub_markers.publish(C.plan_markers(out.plan_xy, stamp))
+        level = (
+            0
+            if out.mode == "drive" and not out.info.get("fallback")
+            else (2 if out.mode == "safe" else 1)
+        )
+        values = {
+            "mode": out.mode,
+            "fault": out.fault or "",
+            "solve_time_s": out.solve_ms * 1e-3,
+            "tick_time_s": (time.perf_counter() - t0),
+            "fallbacks": self.loop.events.get("controller fallback", 0),
+            "safe_ticks": sum(v for k, v in self.loop.events.items() if k.startswith("safe:")),
+            "gp_std_vy": "n/a (physics-only controller)",
+        }
+        values.update(self.output.stats)
+        self.pub_diag.publish(
+            C.diagnostics_msg(stamp, "festgp controller", level, out.fault or "ok", values)
+        )
+        self.tick_ms.append((time.perf_counter() - t0) * 1e3)
