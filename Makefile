@@ -10,7 +10,7 @@ export ROS_DOMAIN_ID ?= 42
 export MPLBACKEND := Agg
 export OPENBLAS_NUM_THREADS := 1
 
-.PHONY: venv test demo bench lint format clean
+.PHONY: venv test demo bench bench-ros lint format clean
 
 venv: $(STAMP)
 
@@ -28,6 +28,9 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/run.py --out bench/results
+
+bench-ros: $(STAMP)
+	$(PY) bench/ros_latency.py --minutes 10 --rates 20 50 --out bench/results
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check festgp tests bench experiments

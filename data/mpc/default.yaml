@@ -50,3 +50,7 @@ solver:
   brake_decel_mps2: 4.0
 delay: {mode: predict, actuation_s: 0.15, command_index: 4, prediction_dt_s: 0.01, max_pose_age_s: 0.5}
 mapping: {enabled: false, horizon_m: 15.0, target_speed_mps: 12.0}   # thesis 5.2.4: 15 m of centre line
+# GP-MPC only (festgp sim --controller gp-mpc --gp FILE): limits tightened by the GP variance
+# propagated along the plan (festgp/mpc/uncertainty.py); "enabled: false" = GP mean only.
+uncertainty: {enabled: true, track_sigmas: 1.0, lateral_sigmas: 1.0, friction_sigmas: 2.0,
+              max_margin_m: 0.6, max_lateral_fraction: 0.6, min_friction_factor: 0.6}

@@ -175,13 +175,30 @@ def residual_targets(
         & (dt <= max_gap_factor * np.median(finite_dt))
     )
     idx = np.flatnonzero(ok)
-    out = np.asarray(feature_set.output_state_indices)
-    pred = _flow(model, substeps)(
-        jnp.asarray(xs[idx]), jnp.asarray(us[idx]), jnp.asarray(dt[idx]), params
+    feats, y = one_step_residuals(
+        xs[idx], us[idx], xs[idx + 1], dt[idx], params, feature_set, model, substeps
     )
-    y = (xs[idx + 1][:, out] - np.asarray(pred)[:, out]) / dt[idx, None]
-    feats = np.asarray(feature_set.from_state(xs[idx], us[idx], ops=NUMPY))
     return feats, y, int(len(dt) - len(idx))
+
+
+def one_step_residuals(
+    x0,
+    u,
+    x1,
+    dt_s,
+    params,
+    feature_set: FeatureSet = DEFAULT_FEATURES,
+    model: Callable = dynamic_bicycle,
+    substeps: int = 1,
+):
+    """(features, targets) of explicit pairs: rows x0 (n, 7) -> x1 (n, 7) over dt_s (n,) with
+    u (n, 2) held; targets [x1 - Phi_dt(x0, u)]_outputs / dt (module docstring)."""
+    x0, u, x1 = (np.asarray(a, float) for a in (x0, u, x1))
+    dt = np.asarray(dt_s, float)
+    out = np.asarray(feature_set.output_state_indices)
+    pred = _flow(model, substeps)(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(dt), params)
+    y = (x1[:, out] - np.asarray(pred)[:, out]) / dt[:, None]
+    return np.asarray(feature_set.from_state(x0, u, ops=NUMPY)), y
 
 
 _FLOWS: dict = {}

@@ -120,6 +120,24 @@ class Mapping:
 
 
 @dataclass(frozen=True)
+class Uncertainty:
+    """Constraint tightening by the GP variance propagated along the plan (GP-MPC only;
+    :mod:`festgp.mpc.uncertainty`). Each limit is tightened by ``*_sigmas`` standard deviations of
+    the matching prediction, capped: track margin + k std(e_c) (at most ``max_margin_m``); |v_y|
+    limit - k std(v_y) (at most ``max_lateral_fraction`` of it); friction usage / (1 + k v_x
+    std(r) / (mu g)), the admissible lateral acceleration, so the car slows where it is unsure
+    (at least ``min_friction_factor``)."""
+
+    enabled: bool = True
+    track_sigmas: float = 1.0
+    lateral_sigmas: float = 1.0
+    friction_sigmas: float = 2.0
+    max_margin_m: float = 0.6
+    max_lateral_fraction: float = 0.6
+    min_friction_factor: float = 0.6
+
+
+@dataclass(frozen=True)
 class MPCConfig:
     """One MPC set-up; ``model`` is ``dynamic`` (Pacejka) or ``linear`` (thesis 5.2.2)."""
 
@@ -132,6 +150,7 @@ class MPCConfig:
     solver: Solver = field(default_factory=Solver)
     delay: Delay = field(default_factory=Delay)
     mapping: Mapping = field(default_factory=Mapping)
+    uncertainty: Uncertainty = field(default_factory=Uncertainty)
     source: str = ""
 
     def replace(self, **sections) -> MPCConfig:
@@ -185,6 +204,12 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "delay.prediction_dt_s": d.prediction_dt_s > 0,
         "mapping.horizon_m": cfg.mapping.horizon_m > 0,
         "mapping.target_speed_mps": cfg.mapping.target_speed_mps > 0,
+        "uncertainty.track_sigmas": cfg.uncertainty.track_sigmas >= 0,
+        "uncertainty.lateral_sigmas": cfg.uncertainty.lateral_sigmas >= 0,
+        "uncertainty.friction_sigmas": cfg.uncertainty.friction_sigmas >= 0,
+        "uncertainty.max_margin_m": cfg.uncertainty.max_margin_m >= 0,
+        "uncertainty.max_lateral_fraction": 0 <= cfg.uncertainty.max_lateral_fraction < 1,
+        "uncertainty.min_friction_factor": 0 < cfg.uncertainty.min_friction_factor <= 1,
     }
     weights = dataclasses.asdict(cfg.cost)
     for key, value in weights.items():

@@ -30,6 +30,7 @@ from festgp.control.baselines import lookahead_point, pure_pursuit_curvature, to
 from festgp.control.speed import SpeedTarget, qss_car_from_params
 from festgp.mpc.config import MPCConfig, load_mpc_config
 from festgp.mpc.delay import CommandBuffer, DelayPredictor
+from festgp.mpc.learned import LearnedParams
 from festgp.mpc.problem import (
     IA,
     IDD,
@@ -46,10 +47,14 @@ from festgp.mpc.problem import (
     NW,
     NZ,
     OCP,
+    PFRIC,
+    PLATRED,
+    PMARGIN,
     PV,
 )
 from festgp.mpc.reference import known_path_end, stage_parameters
 from festgp.mpc.rti import RTIResult, RTISolver
+from festgp.mpc.uncertainty import make_propagator, tightening
 from festgp.physics.ops import NUMPY
 from festgp.physics.params import VehicleParams
 from festgp.stats import percentiles
@@ -62,7 +67,11 @@ class MPCController:
     """Nonlinear MPC controller (see the module docstring); ``backend`` is ``rti`` or ``ipopt``.
 
     ``config`` is an :class:`MPCConfig` or a YAML file/name; keyword ``sections`` override parts
-    of it, e.g. ``MPCController(params, delay={"mode": "none"}, model="linear")``.
+    of it, e.g. ``MPCController(params, delay={"mode": "none"}, model="linear")``. ``gp`` (a
+    :class:`festgp.gp.predictor.Predictor`) makes it the GP-MPC: physics + GP mean in the model and
+    the delay prediction, limits tightened by the propagated variance unless
+    ``uncertainty.enabled`` is false (:mod:`festgp.mpc.uncertainty`); :meth:`set_gp` swaps in an
+    adapted GP of the same size without recompiling.
     """
 
     def __init__(
@@ -72,6 +81,7 @@ class MPCController:
         *,
         backend: str = "rti",
         name: str | None = None,
+        gp=None,
         **sections,
     ):
         cfg = config if isinstance(config, MPCConfig) else load_mpc_config(config or "default")
@@ -79,11 +89,15 @@ class MPCController:
             cfg = cfg.replace(**sections)
         self.config = cfg
         self.params = params
+        self.gp = gp
+        self.model_params = params if gp is None else LearnedParams(params, gp)
         self.rate_hz = float(cfg.rate_hz)
-        self.ocp = OCP.build(cfg, params)
+        self.ocp = OCP.build(cfg, self.model_params)
         if backend == "rti":
-            self.solver = RTISolver(self.ocp, params)
+            self.solver = RTISolver(self.ocp, self.model_params)
         elif backend == "ipopt":
+            if gp is not None:
+                raise ValueError("the IPOPT reference is physics-only; use backend='rti' with a GP")
             from festgp.mpc.ipopt import IpoptSolver
 
             self.solver = IpoptSolver(self.ocp, params)
@@ -91,8 +105,13 @@ class MPCController:
             raise ValueError(f"unknown MPC backend {backend!r}; use 'rti' or 'ipopt'")
         self.solver_kind = backend
         suffix = "" if backend == "rti" else f"-{backend}"
-        self.name = name or (f"mpc{suffix}" if cfg.model == "dynamic" else f"linear-mpc{suffix}")
-        self.predictor = DelayPredictor(params, cfg.delay.prediction_dt_s)
+        base = "mpc" if cfg.model == "dynamic" else "linear-mpc"
+        if gp is not None:
+            base = "gp-mpc" if cfg.uncertainty.enabled else "gp-mean-mpc"
+        self.name = name or f"{base}{suffix}"
+        self.tighten = gp is not None and cfg.uncertainty.enabled
+        self.propagate = make_propagator(self.ocp) if self.tighten else None
+        self.predictor = DelayPredictor(self.model_params, cfg.delay.prediction_dt_s)
         self.buffer = CommandBuffer()
         self.qss_car = qss_car_from_params(params)
         self.track: Track | None = None
@@ -112,6 +131,14 @@ class MPCController:
         if hasattr(self.solver, "reset"):
             self.solver.reset()
 
+    def set_gp(self, gp) -> None:
+        """Use an adapted GP from the next step on (same inducing-point count: no recompile)."""
+        if self.gp is None:
+            raise ValueError("set_gp needs a controller built with a GP")
+        self.gp = gp
+        self.model_params = LearnedParams(self.params, gp)
+        self.predictor.params = self.model_params
+
     def reset(self, track: Track) -> None:
         """Use ``track`` (its whole centre line, or only what is seen when mapping)."""
         self.track = track
@@ -130,8 +157,11 @@ class MPCController:
             n = self.ocp.n
             z, w = np.zeros((n + 1, NZ)), np.zeros((n, NW))
             p = np.zeros((n, NP))
-            jax_out = self.solver.assemble(z, w, p, z[0], 0.0, self.params)
+            p[:, PFRIC] = 1.0
+            jax_out = self.solver.assemble(z, w, p, z[0], 0.0, self.model_params)
             np.asarray(jax_out[0])
+            if self.propagate is not None:
+                np.asarray(self.propagate(z, w, self.model_params)[0])
         x = np.zeros(7)
         self.predictor.predict(x, 0.0, 0.0, 0.0, self.buffer)
 
@@ -277,6 +307,9 @@ class MPCController:
         )
         shift = np.zeros(NZ)
         shift[IX], shift[IY], shift[IS] = origin[0], origin[1], s0
+        gp_info = {}
+        if self.tighten:
+            gp_info = self._tighten(zbar - shift, wbar, pstage)
         scfg = self.config.solver
         kwargs = {}
         if self.solver_kind == "rti":
@@ -284,7 +317,7 @@ class MPCController:
             if first:
                 kwargs["budget_ms"] = scfg.first_time_budget_ms
         res: RTIResult = self.solver.solve(
-            zbar - shift, wbar, pstage, z0 - shift, self.a_prev, self.params, **kwargs
+            zbar - shift, wbar, pstage, z0 - shift, self.a_prev, self.model_params, **kwargs
         )
         self.qp_iterations.append(res.qp_iterations)
         self.solve_ms.append(res.solve_ms)
@@ -314,8 +347,29 @@ class MPCController:
             "solve_ms": float(res.solve_ms),
             "predicted_s": float(predicted_s),
             "slack_max": float(np.max(res.w[:, 3:])),
+            **gp_info,
         }
         return self._emit(est, a, rate, info)
+
+    def _tighten(self, zbar, wbar, pstage) -> dict:
+        """Fill the tightening columns of ``pstage`` from the GP variance along the plan."""
+        std_ec, std_vy, std_r = self.propagate(zbar, wbar, self.model_params)
+        margin, lat, fric = tightening(
+            std_ec,
+            std_vy,
+            std_r,
+            zbar[1:, IVX],
+            self.config.uncertainty,
+            self.config.constraints.lateral_max,
+            self.params,
+        )
+        pstage[:, PMARGIN], pstage[:, PLATRED], pstage[:, PFRIC] = margin, lat, fric
+        return {
+            "gp_std_ec_m": float(np.max(std_ec)),
+            "gp_std_vy_mps": float(np.max(std_vy)),
+            "gp_std_r_radps": float(np.max(std_r)),
+            "gp_friction_factor_min": float(np.min(fric)),
+        }
 
     # ------------------------------------------------------------------ report
     def statistics(self) -> dict:

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from festgp.mpc.learned import augmented
 from festgp.physics.dynamic import IDELTA, dynamic_bicycle
 from festgp.physics.integrators import rk4_step
 
@@ -53,17 +54,19 @@ class DelayPredictor:
     """Jitted forward prediction over at most ``max_horizon_s`` in steps of ``dt_s`` (RK4)."""
 
     def __init__(self, params, dt_s: float = 0.01, max_horizon_s: float = 0.8):
+        """``params``: VehicleParams, or LearnedParams to predict with physics + GP mean."""
         self.params = params
+        model = augmented(dynamic_bicycle)
         self.dt = float(dt_s)
         self.m = math.ceil(max_horizon_s / dt_s)
 
-        def run(x0, deltas, accels, active):
+        def run(x0, deltas, accels, active, p):
             x0 = x0.at[IDELTA].set(deltas[0])
 
             def body(x, inp):
                 d0, d1, a, on = inp
                 u = jnp.stack([a, (d1 - d0) / self.dt])
-                xn = rk4_step(dynamic_bicycle, x, u, params, self.dt)
+                xn = rk4_step(model, x, u, p, self.dt)
                 xn = xn.at[IDELTA].set(d1)
                 return jnp.where(on, xn, x), None
 
@@ -86,5 +89,5 @@ class DelayPredictor:
         a_sent, _ = buffer.at(np.minimum(tau[:-1], time_s))
         _, d_wheel = buffer.at(tau - actuation_s)
         active = np.arange(self.m) < steps
-        x = self._run(np.asarray(x_pose, dtype=float), d_wheel, a_sent, active)
+        x = self._run(np.asarray(x_pose, dtype=float), d_wheel, a_sent, active, self.params)
         return np.array(x), steps * self.dt

@@ -10,8 +10,10 @@ vector     entries                                                              
 =========  =======================================================================  ==========
 z (8)      X, Y, psi, v_x, v_y, r, delta (the dynamic bicycle state), s (progress)  SI
 w (7)      a, ddelta, v_s (progress speed), slacks: track, lateral, friction, stop  SI
-p (9)      x_r, y_r, psi_r, kappa_r, s_r (path point and its arc length), width     m, rad,
-           left, width right, v_target, s_end (where the known path ends)           1/m, m/s
+p (12)     x_r, y_r, psi_r, kappa_r, s_r (path point and its arc length), width     m, rad,
+           left, width right, v_target, s_end (where the known path ends), the     1/m, m/s
+           uncertainty tightening: extra track margin, lateral-limit reduction,
+           friction-usage factor (0, 0, 1 without a GP; festgp.mpc.uncertainty)
 =========  =======================================================================  ==========
 
 Path errors (Liniger, Domahidi and Morari, "Optimization-based autonomous racing of 1:43 scale
@@ -38,17 +40,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from festgp.mpc.config import MPCConfig
+from festgp.mpc.learned import augmented, vehicle_of
 from festgp.physics.dynamic import axle_loads, dynamic_bicycle, slip_angles
 from festgp.physics.integrators import discretize
 from festgp.physics.linear import linear_bicycle
 from festgp.physics.ops import JAX, Ops
 from festgp.physics.params import VehicleParams
 
-NZ, NW, NP, NH = 8, 7, 9, 9
+NZ, NW, NP, NH = 8, 7, 12, 9
 NV = 7  # vehicle states in z
 IX, IY, IPSI, IVX, IVY, IR, IDELTA, IS = range(NZ)
 IA, IDD, IVS, ISIG_T, ISIG_L, ISIG_F, ISIG_S = range(NW)
-PX, PY, PPSI, PKAPPA, PS, PWL, PWR, PV, PSEND = range(NP)
+PX, PY, PPSI, PKAPPA, PS, PWL, PWR, PV, PSEND, PMARGIN, PLATRED, PFRIC = range(NP)
 NSLACK = 4
 H_NAMES = (
     "track_right",
@@ -87,10 +90,11 @@ class OCP:
     v_max_mps: float
 
     @classmethod
-    def build(cls, config: MPCConfig, params: VehicleParams) -> OCP:
+    def build(cls, config: MPCConfig, params) -> OCP:
+        """``params``: VehicleParams (physics) or LearnedParams (physics + GP mean)."""
         hz, c = config.horizon, config.constraints
-        lim = params.limits
-        model = MODELS[config.model]
+        lim = vehicle_of(params).limits
+        model = augmented(MODELS[config.model])
         v_max = c.speed_max_mps or float(lim.top_speed_mps)
         w_lower = np.array([c.accel_min_mps2, -lim.max_steer_rate_radps, 0.0, 0.0, 0.0, 0.0, 0.0])
         w_upper = np.array([c.accel_max_mps2, lim.max_steer_rate_radps, 1.5 * v_max] + [INF] * 4)
@@ -167,6 +171,7 @@ class OCP:
     def constraints(self, z, w, p, params: VehicleParams, ops: Ops = JAX):
         """h(z_{k+1}, w_k, p_{k+1}) in the order of ``H_NAMES``; bounds ``h_lower/h_upper``."""
         c = self.config.constraints
+        params = vehicle_of(params)
         ch, ae = params.chassis, params.aero
         x = z[:NV]
         e_c, e_l = self.path_errors(z, p, ops)
@@ -189,16 +194,16 @@ class OCP:
             peak = 2.0 * tyre.peak_factor(0.5 * fz)
             fx_axle = fx * fz / (fz_f + fz_r)
             fric.append((fy / peak) ** 2 + (fx_axle / (c.friction_long_ratio * peak)) ** 2)
-        usage = c.friction_usage**2
+        usage = (c.friction_usage * p[PFRIC]) ** 2
         power = fx * z[IVX] / params.limits.max_power_w - 1.0 if c.power_limit else 0.0 * fx - 1.0
         b = c.stop_decel_mps2
         stop = z[IVX] ** 2 / (2.0 * b) - (p[PSEND] - (z[IS] + e_l))
         return ops.stack(
             [
-                e_c + w[ISIG_T] + (p[PWR] - c.track_margin_m),
-                e_c - w[ISIG_T] - (p[PWL] - c.track_margin_m),
-                lat + w[ISIG_L] + c.lateral_max,
-                lat - w[ISIG_L] - c.lateral_max,
+                e_c + w[ISIG_T] + (p[PWR] - c.track_margin_m - p[PMARGIN]),
+                e_c - w[ISIG_T] - (p[PWL] - c.track_margin_m - p[PMARGIN]),
+                lat + w[ISIG_L] + (c.lateral_max - p[PLATRED]),
+                lat - w[ISIG_L] - (c.lateral_max - p[PLATRED]),
                 fric[0] - w[ISIG_F] - usage,
                 fric[1] - w[ISIG_F] - usage,
                 power,

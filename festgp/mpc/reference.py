@@ -11,7 +11,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from festgp.mpc.problem import NP, PKAPPA, PPSI, PS, PSEND, PV, PWL, PWR, PX, PY
+from festgp.mpc.problem import (
+    NP,
+    PFRIC,
+    PKAPPA,
+    PLATRED,
+    PMARGIN,
+    PPSI,
+    PS,
+    PSEND,
+    PV,
+    PWL,
+    PWR,
+    PX,
+    PY,
+)
 from festgp.track.geometry import Track
 
 UNLIMITED_M = 1.0e4
@@ -52,4 +66,7 @@ def stage_parameters(
     p[:, PWR] = np.asarray(smp.width_right).reshape(-1)
     p[:, PV] = v_target
     p[:, PSEND] = (s_end_abs - s_origin) if np.isfinite(s_end_abs) else UNLIMITED_M
+    p[:, PMARGIN] = 0.0  # no tightening unless festgp.mpc.uncertainty sets it
+    p[:, PLATRED] = 0.0
+    p[:, PFRIC] = 1.0
     return p

@@ -17,10 +17,12 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import jax
 import numpy as np
 import osqp
 
-from festgp.mpc.config import Delay, Mapping, Reference, Solver
+from festgp.mpc.config import Delay, Mapping, Reference, Solver, Uncertainty
+from festgp.mpc.learned import LearnedParams
 from festgp.mpc.problem import OCP
 from festgp.mpc.qp import QPStructure, StagePatterns, make_assembler
 
@@ -33,6 +35,15 @@ TIMED_OUT = S.OSQP_TIME_LIMIT_REACHED
 _CACHE: dict = {}
 
 
+def _params_key(params):
+    """Cache key of the parameters: the vehicle object, and for a GP its array shapes (a new
+    GP of the same size, e.g. after online adaptation, reuses the compiled problem)."""
+    if isinstance(params, LearnedParams):
+        leaves, treedef = jax.tree_util.tree_flatten(params.gp)
+        return (id(params.vehicle), str(treedef), tuple(np.shape(v) for v in leaves))
+    return id(params)
+
+
 def _compiled(ocp: OCP, params, sparse: bool):
     """QP structure and jitted assembler, shared by every solver of the same problem (the
     compilation takes seconds; delay, mapping, reference and QP settings do not change it)."""
@@ -42,10 +53,11 @@ def _compiled(ocp: OCP, params, sparse: bool):
         reference=Reference(),
         delay=Delay(),
         mapping=Mapping(),
+        uncertainty=Uncertainty(),
         solver=Solver(step_regularization=cfg.solver.step_regularization),
         source="",
     )
-    key = (key_cfg, id(params), sparse)
+    key = (key_cfg, _params_key(params), sparse)
     if key not in _CACHE:
         stage = StagePatterns.detect(ocp, params) if sparse else StagePatterns.dense()
         structure = QPStructure.build(ocp.n, stage)

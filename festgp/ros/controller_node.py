@@ -27,6 +27,7 @@ itself (the CLI's default).
 from __future__ import annotations
 
 import time
+from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
@@ -84,7 +85,13 @@ class ControllerNode(LifecycleNode):
         self._bus_factory = bus_factory
         self._timer = None
         self._subs = []
-        self.tick_ms: list[float] = []
+        # Timing of the last 100k ticks: compute time, and odometry arrival -> first CAN frame
+        # sent after it (what the car waits for; includes the wait for the timer's phase).
+        self.tick_ms: deque[float] = deque(maxlen=100_000)
+        self.latency_ms: deque[float] = deque(maxlen=100_000)
+        self.period_ms: deque[float] = deque(maxlen=100_000)
+        self._odom_arrival: float | None = None
+        self._last_tick: float | None = None
         self.last_output = None
 
     def p(self, name: str):
@@ -196,6 +203,8 @@ class ControllerNode(LifecycleNode):
         now = self.now_s()
         if self.loop.odometry(now, *M.odometry_values(msg)):
             self.output.mark_state(now)
+            if self._odom_arrival is None:
+                self._odom_arrival = time.perf_counter()
 
     def _on_imu(self, msg) -> None:
         self.loop.imu_sample(self.now_s(), *M.imu_values(msg))
@@ -211,6 +220,9 @@ class ControllerNode(LifecycleNode):
     # ------------------------------------------------------------------ the timer
     def _on_timer(self) -> None:
         t0 = time.perf_counter()
+        if self._last_tick is not None:
+            self.period_ms.append((t0 - self._last_tick) * 1e3)
+        self._last_tick = t0
         now = self.now_s()
         out = self.loop.tick(now)
         self.last_output = out
@@ -223,6 +235,9 @@ class ControllerNode(LifecycleNode):
             self.output.send(cmd, now)
         else:
             self.output.safe_stop(now, out.fault or "safe")
+        if self._odom_arrival is not None:
+            self.latency_ms.append((time.perf_counter() - self._odom_arrival) * 1e3)
+            self._odom_arrival = None
         self.output.tick(now)
         self.output.send_status(
             now, out.solve_ms * 1e-3, self.loop.events.get("controller fallback", 0)

@@ -29,6 +29,9 @@ def _run(make_node, after=None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise  # a real error; after SIGINT/SIGTERM the context is gone mid-callback: quiet
     finally:
         node.destroy_node()
         if rclpy.ok():

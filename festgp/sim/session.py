@@ -36,12 +36,29 @@ def _mpc(solver: str, model: str = "dynamic"):
     return make
 
 
+def _gp_mpc(tighten: bool):
+    def make(params, gp=None, **options):
+        """GP-MPC: ``gp`` is a GP file (festgp gp train) or a Predictor."""
+        from festgp.gp.io import load_gp
+        from festgp.mpc.controller import MPCController
+
+        if gp is None:
+            raise ValueError("gp-mpc needs a GP: --gp FILE (trained with `festgp gp train`)")
+        pred = load_gp(gp) if isinstance(gp, str | Path) else gp
+        unc = {**options.pop("uncertainty", {}), "enabled": tighten}
+        return MPCController(params, gp=pred, uncertainty=unc, **options)
+
+    return make
+
+
 CONTROLLERS = dict(BASELINES)
 CONTROLLERS.update(
     {
         "mpc": _mpc("rti"),
         "mpc-ipopt": _mpc("ipopt"),
         "linear-mpc": _mpc("rti", "linear"),
+        "gp-mpc": _gp_mpc(True),
+        "gp-mean-mpc": _gp_mpc(False),
     }
 )
 

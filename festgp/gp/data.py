@@ -1,0 +1,89 @@
+"""GP training pairs from logged runs (targets as :func:`festgp.gp.features.residual_targets`).
+
+Per log (:class:`festgp.physics.sysid_data.LogArrays`, what system identification reads too):
+
+* rows: the grid rows where a fresh SLAM sample (v_x, v_y) arrived (age below one grid period),
+  so every target uses measured, not held, values; with ground truth (no ages), one row every
+  ``step_s``;
+* pair k -> k+1 of consecutive rows: state x_k = (0, 0, 0, v_x, v_y, r, delta) with the measured
+  steering angle (before the calibration that the fitted parameters apply), input
+  u_k = (a_k, (delta_{k+1} - delta_k) / dt_k), target the model's one-step error on v_y and r
+  divided by dt_k, against the *fitted* parameters, so the GP learns what the fit could not;
+* dropped and counted: pairs with an invalid row or a non-finite value (``invalid``), across a
+  lap change (``lap_change``), a step longer than 1.5 x the median (``gap``), or slower than
+  ``min_speed_mps`` (``slow``: the kinematic blend carries no slip or inertia information).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from festgp.gp.errors import GPError
+from festgp.gp.features import DEFAULT_FEATURES, FeatureSet, one_step_residuals
+
+
+@dataclass
+class TrainingPairs:
+    """Features (n, D) and targets (n, P), the lap and log of each pair, and what was dropped."""
+
+    x: np.ndarray
+    y: np.ndarray
+    lap: np.ndarray
+    log: np.ndarray
+    dropped: dict = field(default_factory=dict)
+    logs: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def _rows(log, step_s: float) -> np.ndarray:
+    if log.age_s is not None:
+        return np.flatnonzero(log.age_s[:, 1] < 1.0 / log.rate_hz - 1e-9)
+    return np.arange(0, len(log.t), max(round(step_s * log.rate_hz), 1))
+
+
+def pairs_from_logs(
+    logs: Sequence,
+    params,
+    features: FeatureSet = DEFAULT_FEATURES,
+    *,
+    step_s: float = 0.1,
+    min_speed_mps: float = 4.0,
+) -> TrainingPairs:
+    """Training pairs from :class:`LogArrays` (see the module docstring)."""
+    parts = []
+    dropped = dict.fromkeys(("invalid", "lap_change", "gap", "slow"), 0)
+    for i, log in enumerate(logs):
+        r = _rows(log, step_s)
+        if len(r) < 3:
+            continue
+        a, b = r[:-1], r[1:]
+        dt = log.t[b] - log.t[a]
+        x = np.zeros((len(r), 7))
+        x[:, 3:6], x[:, 6] = log.v[r], log.steer_rad[r]
+        u = np.column_stack([log.accel_mps2[a], np.diff(log.steer_rad[r]) / dt])
+        valid = np.ones(len(r), bool) if log.valid is None else log.valid[r]
+        ok_row = valid & np.isfinite(x).all(1)
+        reasons = {
+            "invalid": ~(ok_row[:-1] & ok_row[1:] & np.isfinite(u).all(1)),
+            "lap_change": log.lap[b] != log.lap[a],
+            "gap": ~((dt > 0) & (dt <= 1.5 * np.median(dt[dt > 0]))),
+            "slow": x[:-1, 3] < min_speed_mps,
+        }
+        keep = np.ones(len(a), bool)
+        for name, bad in reasons.items():
+            dropped[name] += int((bad & keep).sum())
+            keep &= ~bad
+        k = np.flatnonzero(keep)
+        if len(k) == 0:
+            continue
+        f, y = one_step_residuals(x[:-1][k], u[k], x[1:][k], dt[k], params, features)
+        parts.append((f, y, log.lap[a][k], np.full(len(k), i)))
+    if not parts:
+        raise GPError(f"no usable training pairs in {len(logs)} log(s); dropped {dropped}")
+    f, y, lap, ids = (np.concatenate(c) for c in zip(*parts, strict=True))
+    return TrainingPairs(f, y, lap, ids, dropped, tuple(str(log.name) for log in logs))

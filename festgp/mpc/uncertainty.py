@@ -1,0 +1,71 @@
+"""GP variance along the plan and the constraint tightening it buys (GP-MPC).
+
+The state covariance is propagated on the previous solution (the linearisation point), as in
+Hewing, Kabzan and Zeilinger, "Cautious model predictive control using Gaussian process
+regression", IEEE TCST 2020, eqs. 11-12, with the mean-equivalent linearisation:
+    Sigma_{k+1} = A_k Sigma_k A_k^T + B_d diag(dt^2 var_gp(x_k, u_k)) B_d^T,   Sigma_0 = 0,
+A_k the Jacobian of the (physics + GP mean) RK4 step, B_d selecting v_y and r. The GP's variance
+is that of the derivative correction; over one stage it adds dt^2 var to the state.
+
+From Sigma_k: std(e_c) (the normal of the path at the plan's heading), std(v_y), std(r). The
+controller turns them into the stage parameters PMARGIN, PLATRED, PFRIC
+(:mod:`festgp.mpc.problem`; settings :class:`festgp.mpc.config.Uncertainty`): a wider track
+margin, a lower |v_y| limit, and a smaller admissible friction usage where the lateral
+acceleration v_x r is uncertain, which lowers the corner speed. Unlike Kabzan et al. (RA-L 2019),
+the speed limit too is tightened, not only the track constraint.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from festgp.gp.predictor import residual_from_state
+from festgp.mpc.config import Uncertainty
+from festgp.mpc.learned import GP_ROWS, LearnedParams, vehicle_of
+from festgp.mpc.problem import IPSI, IR, IVY, NV, OCP
+
+G_MPS2 = 9.81
+
+
+def make_propagator(ocp: OCP):
+    """Jitted ``(z_bar (N+1, 8), w_bar (N, 7), LearnedParams) -> (std_ec, std_vy, std_r)``, each
+    (N,) for stages 1..N."""
+    dt = ocp.dt
+    rows = jnp.array(GP_ROWS)
+
+    def run(zbar, wbar, params: LearnedParams):
+        xs, us = zbar[:-1, :NV], wbar[:, :2]
+        jac = jax.vmap(jax.jacfwd(ocp.step_vehicle), in_axes=(0, 0, None))(xs, us, params)
+        var = jax.vmap(lambda x, u: residual_from_state(params.gp, x, u)[1])(xs, us)
+
+        def body(cov, inp):
+            a, v = inp
+            cov = a @ cov @ a.T
+            cov = cov.at[rows, rows].add(dt * dt * v)
+            return cov, cov
+
+        _, covs = jax.lax.scan(body, jnp.zeros((NV, NV)), (jac, var))
+        psi = zbar[1:, IPSI]
+        normal = jnp.stack([-jnp.sin(psi), jnp.cos(psi)], axis=1)
+        var_ec = jnp.einsum("ki,kij,kj->k", normal, covs[:, :2, :2], normal)
+        std = lambda v: jnp.sqrt(jnp.maximum(v, 0.0))  # noqa: E731
+        return std(var_ec), std(covs[:, IVY, IVY]), std(covs[:, IR, IR])
+
+    return jax.jit(run)
+
+
+def tightening(
+    std_ec, std_vy, std_r, vx, cfg: Uncertainty, lateral_max: float, params
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(extra track margin m, |v_y| limit reduction m/s, friction usage factor) per stage."""
+    std_ec, std_vy, std_r = (np.asarray(a, dtype=float) for a in (std_ec, std_vy, std_r))
+    margin = np.minimum(cfg.track_sigmas * std_ec, cfg.max_margin_m)
+    lat = np.minimum(cfg.lateral_sigmas * std_vy, cfg.max_lateral_fraction * lateral_max)
+    vp = vehicle_of(params)
+    fz = 0.25 * float(vp.chassis.mass_kg) * G_MPS2  # a tyre's static load
+    mu_g = G_MPS2 * float(vp.tyre_front.peak_factor(fz)) / fz
+    ay_std = np.abs(np.asarray(vx, dtype=float)) * std_r
+    fric = np.maximum(1.0 / (1.0 + cfg.friction_sigmas * ay_std / mu_g), cfg.min_friction_factor)
+    return margin, lat, fric
