@@ -87,23 +87,29 @@ def simulate(
     record: bool = True,
     show_progress: bool = True,
     overwrite: bool = True,
+    controller_car: str | Path | None = None,
 ) -> RunResult:
-    """Drive ``laps`` laps and write ``out/`` (bag/, summary.json, run.png)."""
+    """Drive ``laps`` laps and write ``out/`` (bag/, summary.json, run.png).
+
+    ``controller_car``: the vehicle YAML the controller's model uses (e.g. a fitted one from
+    ``festgp fit``); default the plant's own car file (the nominal parameters).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     track = load_track(track_name)
     config = load_plant_config(plant_file)
     patches = patches_from_track(track, config.effects.friction_patches)
     plant = DoubleTrackPlant(config, load_car(config.car_path()), patches=patches)
-    params = plant.car.params
+    params = plant.car.params if controller_car is None else load_car(controller_car).params
     controller = make_controller(controller_name, params, **(controller_options or {}))
-    qss = qss_reference(track, params)
+    qss = qss_reference(track, plant.car.params)
     meta = {
         "track": track_name,
         "controller": controller_name,
         "controller_options": controller_options or {},
         "laps": laps,
         "seed": seed,
+        "controller_car": str(controller_car) if controller_car else None,
         "plant_file": config.source,
         "plant_config": json.loads(json.dumps(dataclasses.asdict(config), default=str)),
     }

@@ -17,6 +17,10 @@ Model inputs, from ``/control/command`` (zero-order hold over each grid period `
   ``ddelta`` = the logged ``steering_rate`` from the reference steering angle at the start (ground
   truth mapped back through ``params.steering``, or the rack sensor's bicycle angle); a ramp
   between commands instead of the hold, i.e. about half a control period late.
+  ``steering="measured"``: the steering state is set to the rack sensor's bicycle angle (nominal
+  table) at every step: the dead time and lag are then in the input, as in the GP-MPC's
+  prediction (which starts from the angle at the wheels after the delay), and what remains is
+  the vehicle model's error, the part a GP residual learns.
 
 Neither input knows the steering actuator's dead time and lag or the steering calibration error
 of the real car (or of the ``fest18_real`` plant): that is exactly the mismatch this measures.
@@ -57,19 +61,30 @@ MODELS = ("kinematic", "dynamic")
 METRICS = ("pos_rmse_m", "vy_rmse_mps", "r_rmse_radps")
 """Error measures per model and horizon."""
 REFERENCES = ("auto", "ground_truth", "slam")
-STEERING_MODES = ("angle", "rate")
+STEERING_MODES = ("angle", "rate", "measured")
 _MAX_CHUNK = 1024
 _FORMAT = "festgp_validation/1"
 
 
 # ------------------------------------------------------------------------------ integration
+GP_MODEL = "dynamic+gp"
+"""The dynamic bicycle plus a GP residual (``validate_bag(..., gp=...)``)."""
+
+
 def _delta_index(model: str) -> int:
-    return dynamic.IDELTA if model == "dynamic" else kinematic.NX - 1
+    return kinematic.NX - 1 if model == "kinematic" else dynamic.IDELTA
 
 
 def _rollouts_impl(x0s, us, angles, params, *, model, dt, substeps, set_angle):
     """States (S, H+1, nx) from x0s (S, nx) under inputs us (S, H, 2) and angles (S, H)."""
-    f = dynamic.dynamic_bicycle if model == "dynamic" else kinematic.kinematic_bicycle
+    if model == "kinematic":
+        f = kinematic.kinematic_bicycle
+    elif model == GP_MODEL:
+        from festgp.mpc.learned import augmented
+
+        f = augmented(dynamic.dynamic_bicycle)
+    else:
+        f = dynamic.dynamic_bicycle
     step = discretize(f, "rk4", dt, substeps)
     i_delta = _delta_index(model)
 
@@ -116,7 +131,7 @@ def _batched_rollouts(model, x0s, us, angles, params, dt, substeps, set_angle, c
 
 def _outputs(model: str, xs: np.ndarray, params: VehicleParams) -> dict[str, np.ndarray]:
     """Position (..., 2), yaw, v_y and r from model states (..., nx)."""
-    if model == "dynamic":
+    if model != "kinematic":
         return {
             "xy": xs[..., :2],
             "psi": xs[..., dynamic.IPSI],
@@ -187,7 +202,7 @@ def _reference(ds, reference: str, params: VehicleParams) -> _Reference:
 
 
 def _initial_states(model: str, ref: _Reference, delta0: np.ndarray) -> np.ndarray:
-    if model == "dynamic":
+    if model != "kinematic":
         return np.column_stack([ref.xy, ref.psi, ref.vx, ref.vy, ref.r, delta0])
     return np.column_stack([ref.xy, ref.psi, np.hypot(ref.vx, ref.vy), delta0])
 
@@ -263,7 +278,7 @@ class ValidationReport:
             for m, d in self.open_loop.items()
         }
         yaw = {}
-        for m in MODELS:
+        for m in self.rmse:
             pred = self.yaw_rate[m]
             for src in ("imu", "truth"):
                 ref = self.yaw_rate[src]
@@ -307,7 +322,7 @@ class ValidationReport:
             f"{'model':<10} {'horizon s':>9} {'starts':>6} {'pos m':>9} {'v_y m/s':>9} "
             f"{'r rad/s':>9}",
         ]
-        for m in MODELS:
+        for m in self.rmse:
             for h in self.horizons_s:
                 row = self.rmse[m][h]
                 lines.append(
@@ -326,7 +341,7 @@ class ValidationReport:
 
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        colours = {"kinematic": "tab:orange", "dynamic": "tab:green"}
+        colours = {"kinematic": "tab:orange", "dynamic": "tab:green", GP_MODEL: "tab:purple"}
         paths = []
 
         fig, axes = plt.subplots(1, 2, figsize=(14, 6.5))
@@ -334,7 +349,7 @@ class ValidationReport:
             if self.truth_xy is not None:
                 ax.plot(*self.truth_xy.T, color="black", lw=1.2, label="ground truth")
             ax.plot(*self.slam_xy.T, ".", color="tab:blue", ms=2, label="SLAM")
-            for m in MODELS:
+            for m in self.rmse:
                 if kind == "open":
                     ax.plot(
                         *self.open_loop[m]["xy"].T,
@@ -368,7 +383,7 @@ class ValidationReport:
         ax.plot(yr["t"], yr["imu"], color="tab:blue", lw=0.8, label="IMU")
         if yr["truth"] is not None:
             ax.plot(yr["t"], yr["truth"], color="black", lw=1.0, label="ground truth")
-        for m in MODELS:
+        for m in self.rmse:
             ax.plot(
                 yr["t"],
                 yr[m],
@@ -388,7 +403,7 @@ class ValidationReport:
         labels = ("position RMSE (m)", "v_y RMSE (m/s)", "yaw rate RMSE (rad/s)")
         hs = self.growth["horizon_s"]
         for ax, metric, label in zip(axes, METRICS, labels, strict=True):
-            for m in MODELS:
+            for m in self.rmse:
                 ax.plot(hs, self.growth[m][metric], color=colours[m], lw=1.0, label=m)
                 ax.plot(
                     self.horizons_s,
@@ -429,10 +444,13 @@ def validate_bag(
     reference: str = "auto",
     steering: str = "angle",
     substeps: int = 4,
+    gp=None,
 ) -> ValidationReport:
     """Multi-step prediction errors of the kinematic and dynamic bicycle on a logged run.
 
     ``params``: the :class:`VehicleParams` the models use (or a :class:`festgp.physics.Car`).
+    ``gp``: a GP predictor; adds the model ``dynamic+gp`` (the dynamic bicycle + GP mean, as the
+    GP-MPC predicts).
     See the module docstring for inputs, reference and metrics.
 
     Raises:
@@ -473,7 +491,11 @@ def validate_bag(
     ci = {f: ds.cmd_fields.index(f) for f in ("acceleration", "steering_rate", "steering_angle")}
     accel = ds.cmd[:, ci["acceleration"]]
     angle = ds.cmd[:, ci["steering_angle"]]
-    set_angle = steering == "angle"
+    if steering == "measured":
+        if ds.steer_rad is None:
+            raise ValueError(f"{ds.path}: steering='measured' needs {T.STEERING}")
+        angle = ds.steer_rad
+    set_angle = steering in ("angle", "measured")
     ddelta = np.zeros(n) if set_angle else ds.cmd[:, ci["steering_rate"]]
     delta0 = angle if set_angle else ref.delta_cmd
     idx = np.clip(np.arange(n)[:, None] + np.arange(h_max)[None, :], 0, n - 1)
@@ -523,9 +545,14 @@ def validate_bag(
     segments: dict[str, list[np.ndarray]] = {}
     rows_all = np.arange(n)
     chunk = _chunk_size(n)
-    for model in MODELS:
+    models = {m: params for m in MODELS}
+    if gp is not None:
+        from festgp.mpc.learned import LearnedParams
+
+        models[GP_MODEL] = LearnedParams(params, gp)
+    for model, mparams in models.items():
         x0 = _initial_states(model, ref, delta0)
-        xs = _batched_rollouts(model, x0, us, angles, params, dt, int(substeps), set_angle, chunk)
+        xs = _batched_rollouts(model, x0, us, angles, mparams, dt, int(substeps), set_angle, chunk)
         out = _outputs(model, xs, params)  # (n, h_max+1, ...)
 
         def errors(starts: np.ndarray, j: int, out=out) -> dict[str, np.ndarray]:
@@ -565,7 +592,7 @@ def validate_bag(
             angles,
             first,
             h_max,
-            params,
+            mparams,
             dt,
             int(substeps),
             set_angle,

@@ -1,0 +1,148 @@
+"""Write a fitted vehicle YAML: the base file with the fitted entries replaced.
+
+The result has the format of ``data/fest18/vehicle.yaml`` (every entry ``{value, unit, source}``)
+and loads with :func:`festgp.physics.params.load_car`. A fitted entry keeps the unit the base file
+used (an offset in deg stays in deg) and its ``source`` records the fit: ``fitted by festgp sysid
+from <logs> on <date>, val loss <fitted> (nominal <nominal>); nominal <value> <unit>: <old
+source>``. The header comment lists every log used (the loader rejects unknown top-level keys, so
+the list cannot be a section). File references (Ackermann table, ``.tir``) are rewritten relative
+to the new file. A tyre given by a ``.tir`` file whose stiffness was fitted, or a tyre law other
+than the base file's, is written out as an explicit section. The written file is loaded back and
+must equal the fitted parameters (:class:`SysidError` otherwise: the base file is not the one the
+nominal parameters came from).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from pathlib import Path
+
+import jax
+import yaml
+
+from festgp.physics.params import _CONVERSIONS, DEFAULT_CAR_FILE, load_car
+from festgp.physics.sysid_data import SysidError
+from festgp.physics.tyre import LinearTyre, MF52Lateral, SimplePacejka
+
+_MF52_KEYS = ("pcy1", "pdy1", "pdy2", "pey1", "pey2", "pky1", "pky2", "lmuy")
+_MODELS = {MF52Lateral: ("mf52", "tir"), SimplePacejka: ("simple",), LinearTyre: ("linear",)}
+
+
+def _relink(value: str, base_dir: Path, out_dir: Path) -> str:
+    target = (base_dir / value).resolve()
+    return os.path.relpath(target, out_dir.resolve())
+
+
+def _tyre_section(tyre, source: str) -> dict:
+    """An explicit tyre section for a fitted tyre object."""
+
+    def e(v, unit="-"):
+        return {"value": float(v), "unit": unit, "source": source}
+
+    if isinstance(tyre, MF52Lateral):
+        sec = {"model": {"value": "mf52", "unit": "-", "source": source}}
+        sec["fnomin"] = e(tyre.fz0_n, "N")
+        sec.update({k: e(getattr(tyre, k)) for k in _MF52_KEYS})
+        return sec
+    if isinstance(tyre, SimplePacejka):
+        return {
+            "model": {"value": "simple", "unit": "-", "source": source},
+            "b": e(tyre.b, "1/rad"),
+            **{k: e(getattr(tyre, k)) for k in ("c", "mu", "e")},
+        }
+    assert isinstance(tyre, LinearTyre)
+    return {
+        "model": {"value": "linear", "unit": "-", "source": source},
+        "cornering_stiffness": e(tyre.cornering_stiffness_n_per_rad, "N/rad"),
+    }
+
+
+def _logs_text(logs) -> str:
+    logs = list(logs)
+    if len(logs) <= 3:
+        return ", ".join(logs) or "no logs"
+    return f"{', '.join(logs[:3])} and {len(logs) - 3} more (listed in the file header)"
+
+
+def write_fitted_yaml(result, path: str | Path, base: str | Path | None = None) -> Path:
+    """Write ``result`` (a :class:`~festgp.physics.sysid.FitResult`) as a vehicle YAML."""
+    out = Path(path)
+    base = Path(base or result.base_yaml or DEFAULT_CAR_FILE)
+    doc = copy.deepcopy(yaml.safe_load(base.read_text()))
+    for sec in ("tyre_front", "tyre_rear"):  # the FEST18 file shares one tyre by a YAML anchor
+        doc[sec] = copy.deepcopy(doc[sec])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    st = doc["steering"]["ackermann_table"]
+    st["value"] = _relink(st["value"], base.parent, out.parent)
+    for sec in ("tyre_front", "tyre_rear"):
+        if doc[sec]["model"]["value"] == "tir":
+            entry = doc[sec]["file"]
+            entry["value"] = _relink(entry["value"], base.parent, out.parent)
+
+    for sec in ("tyre_front", "tyre_rear"):  # a tyre law other than the base file's
+        tyre, model = getattr(result.params, sec), doc[sec]["model"]["value"]
+        if model not in _MODELS[type(tyre)]:
+            doc[sec] = _tyre_section(
+                getattr(result.nominal, sec),
+                f"festgp sysid: the fitted car's tyre ({base} has {model})",
+            )
+
+    fit_src = (
+        f"fitted by festgp sysid from {_logs_text(result.logs)} on {result.date}, "
+        f"val loss {result.val_loss:.4g} (nominal {result.val_loss_nominal:.4g})"
+    )
+    for row in result.rows:
+        section, key = row.field.split(".")
+        sec = doc[section]
+        if section.startswith("tyre_") and sec["model"]["value"] == "tir" and key != "lmuy":
+            tir = sec["file"]["value"]
+            doc[section] = sec = _tyre_section(
+                getattr(result.nominal, section), f"from {tir} (written out by festgp sysid)"
+            )
+        old = sec.get(key) or {"unit": row.unit, "source": "not in the base file"}
+        unit = str(old["unit"])
+        factor = _CONVERSIONS[unit][1] if unit != row.unit and unit in _CONVERSIONS else 1.0
+        sec[key] = {
+            "value": row.fitted / factor,
+            "unit": unit,
+            "source": f"{fit_src}; nominal {row.nominal / factor:.6g} {unit}: {old['source']}",
+        }
+
+    lines = [
+        f"# Vehicle parameters fitted by festgp sysid (festgp.physics.sysid) on {result.date}.",
+        f"# Base file: {base}",
+        f"# Logs used ({len(result.logs)}):",
+        *(f"#   - {lg}" for lg in result.logs),
+        f"# Free: {', '.join(r.name for r in result.rows)}; {result.n_train} training / "
+        f"{result.n_val} validation windows of {result.horizon_s:g} s; validation laps (log, "
+        f"lap): {list(result.val_laps)}.",
+        f"# Validation loss {result.val_loss_nominal:.5g} (nominal) -> {result.val_loss:.5g}.",
+        "# Entries changed by the fit say 'fitted by festgp sysid' in their source.",
+    ]
+    body = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=4096)
+    out.write_text("\n".join(lines) + "\n" + body)
+    _check_round_trip(out, result.params, base)
+    return out
+
+
+def _check_round_trip(path: Path, params, base: Path) -> None:
+    """The written file must load to the fitted parameters (else the base file is not the one
+    the nominal parameters came from)."""
+    loaded = load_car(path).params
+    pairs = zip(
+        jax.tree_util.tree_leaves_with_path(loaded),
+        jax.tree_util.tree_leaves(params),
+        strict=True,
+    )
+    bad = [
+        jax.tree_util.keystr(k)
+        for (k, a), b in pairs
+        if not math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
+    ]
+    if bad:
+        raise SysidError(
+            f"{path}: the base file {base} does not hold the nominal parameters of the fit "
+            f"(differs at {', '.join(bad[:5])}); pass base= the file they came from"
+        )
