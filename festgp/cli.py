@@ -71,6 +71,10 @@ def sim(
     mpc_config: Path = typer.Option(None, help="MPC YAML (default data/mpc/default.yaml)"),
     delay: str = typer.Option(None, help="MPC delay handling: predict | nth-command | none"),
     mapping: bool = typer.Option(False, help="MPC mapping lap: only 15 m of path known"),
+    gp: Path = typer.Option(None, help="GP file for gp-mpc / gp-mean-mpc (festgp gp train)"),
+    controller_car: Path = typer.Option(
+        None, help="vehicle YAML of the controller's model (e.g. from festgp fit)"
+    ),
 ) -> None:
     """Closed-loop simulation: writes the bag, summary.json and plots to OUT."""
     import json
@@ -78,7 +82,9 @@ def sim(
     from festgp.sim.session import simulate
 
     options = {} if caution is None else {"caution": caution}
-    if controller.startswith(("mpc", "linear-mpc")):
+    if gp is not None:
+        options["gp"] = str(gp)
+    if controller.startswith(("mpc", "linear-mpc", "gp-")):
         if mpc_config is not None:
             options["config"] = str(mpc_config)
         if delay is not None:
@@ -93,6 +99,7 @@ def sim(
         out=out,
         seed=seed,
         controller_options=options,
+        controller_car=controller_car,
     )
     typer.echo(json.dumps(result.summary, indent=1))
     typer.echo(f"written {out}/summary.json, {out}/run.png, {out}/bag")
@@ -169,6 +176,91 @@ def replay(
             progress=lambda done, _: bar.update(task, completed=done),
         )
     typer.echo(json.dumps(summary, indent=1))
+
+
+@app.command()
+def fit(
+    bag: list[Path] = typer.Option(..., help="run bag folder(s); repeat --bag for several"),
+    out: Path = typer.Option(Path("out/fit/vehicle.yaml"), help="fitted vehicle YAML"),
+    car: Path = CAR_OPTION,
+    horizon_s: float = typer.Option(0.5, help="rollout window length (s)"),
+    adam_steps: int = typer.Option(200, help="Adam steps (then L-BFGS)"),
+) -> None:
+    """Fit I_z, tyre stiffnesses and the steering offset/gain to logged laps (gradient descent)."""
+    from rich.progress import Progress
+
+    from festgp.physics.params import DEFAULT_CAR_FILE
+    from festgp.physics.sysid import FitOptions, fit_logs
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task("fit", total=None)
+        res = fit_logs(
+            [str(b) for b in bag],
+            str(car or DEFAULT_CAR_FILE),
+            horizon_s=horizon_s,
+            options=FitOptions(adam_steps=adam_steps),
+            progress=lambda step, tr, va: bar.update(
+                task, completed=step, description=f"fit: train {tr:.4g} val {va:.4g}"
+            ),
+        )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    res.write_yaml(out)
+    typer.echo(res.table())
+    typer.echo(f"written {out}")
+
+
+gp_app = typer.Typer(help="Sparse-GP residual model.", no_args_is_help=True)
+app.add_typer(gp_app, name="gp")
+
+
+@gp_app.command("train")
+def gp_train(
+    bag: list[Path] = typer.Option(..., help="run bag folder(s); repeat --bag for several"),
+    out: Path = typer.Option(Path("out/gp/gp.npz"), help="GP file"),
+    car: Path = typer.Option(None, help="the (fitted) physics the GP corrects (festgp fit)"),
+    inducing: int = typer.Option(50, help="inducing points per output"),
+    steps: int = typer.Option(300, help="optimiser steps"),
+) -> None:
+    """Train the GP residual of the v_y and r dynamics on logged laps."""
+    from rich.progress import Progress
+
+    from festgp.gp import TrainConfig, save_gp, train_gp
+    from festgp.gp.data import pairs_from_logs
+    from festgp.logs import load_dataset
+    from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+    from festgp.physics.sysid_data import from_dataset
+
+    params = load_car(car or DEFAULT_CAR_FILE).params
+    logs = [from_dataset(load_dataset(b)) for b in bag]
+    pairs = pairs_from_logs(logs, params)
+    typer.echo(f"{len(pairs)} training pairs from {len(bag)} log(s); dropped {pairs.dropped}")
+    with Progress(transient=True) as bar:
+        task = bar.add_task("GP training", total=steps)
+        res = train_gp(
+            pairs.x,
+            pairs.y,
+            config=TrainConfig(n_inducing=inducing, steps=steps),
+            progress=lambda step, *a: bar.update(task, completed=step),
+            provenance={"logs": [str(b) for b in bag], "physics": str(car or DEFAULT_CAR_FILE)},
+        )
+    path = save_gp(out, res.predictor, res.metadata())
+    typer.echo(f"written {path}")
+
+
+@app.command()
+def ablation(
+    out: Path = typer.Option(Path("out/ablation"), help="output folder (summary.json, table.md)"),
+    config: str = typer.Option("default", help="data/ablation/<name>.yaml or a file"),
+    address: str = typer.Option(None, help="Ray cluster address (default: local processes)"),
+    workers: int = typer.Option(None, help="local worker processes (default: CPU count)"),
+) -> None:
+    """The ablation: record, fit, GP, tune, race (physics MPC vs GP-MPC); prints the table."""
+    from festgp.ablation import load_ablation_config, run_ablation
+
+    summary = run_ablation(
+        load_ablation_config(config), out, address=address, workers=workers, progress=True
+    )
+    typer.echo(f"written {out}/summary.json, {out}/table.md ({summary['total_s']:.0f} s)")
 
 
 def main() -> None:

@@ -8,6 +8,9 @@
 3. Closed loop: pure pursuit drives 2 laps of the built-in trackdrive layout on the simulated car
    (steering delay, calibration bias, late noisy SLAM, load transfer), recorded as a rosbag2;
    the lap table is printed next to the quasi-steady-state limit.
+4. Learning: the small ablation (``data/ablation/small.yaml``): training laps -> physics fit ->
+   GP residual -> caution tuning -> races of physics MPC, GP-mean MPC and GP-MPC on a track and
+   plant variants not used for training; the table is printed (out/ablation/).
 """
 
 from __future__ import annotations
@@ -200,5 +203,9 @@ def run_demo(out: Path, car_file: Path | None = None) -> None:
     constant_steer_report(out, car_file, 4.0, 4.0, 22.0, 10)
     console.rule("closed loop")
     closed_loop_report(out / "sim")
+    console.rule("learning: the small ablation")
+    from festgp.ablation import load_ablation_config, run_ablation
+
+    run_ablation(load_ablation_config("small"), out / "ablation", progress=True)
     console.rule("done")
     console.print(f"outputs in {out}/")

@@ -4,7 +4,9 @@ festgp_controller:
   ros__parameters:
     autostart: true
     rate_hz: 20.0
-    controller: mpc               # mpc | pure-pursuit | stanley (the baselines, for debugging)
+    controller: mpc               # mpc | gp-mpc | gp-mean-mpc | gp-mpc-online (GP from gp_file,
+                                  # adapted off the timer) | pure-pursuit | stanley (debugging)
+    gp_file: ""                   # festgp gp train output, for the gp-* controllers
     mpc_config: default           # data/mpc/<name>.yaml or a path
     delay_mode: predict           # predict | nth-command | none
     car_file: ""                  # "" = data/fest18/vehicle.yaml

@@ -53,6 +53,7 @@ PARAMETERS = {
     "car_file": "",
     "track": "",
     "controller": "mpc",
+    "gp_file": "",
     "mpc_config": "default",
     "delay_mode": "predict",
     "pose_timeout_s": 0.35,
@@ -122,6 +123,17 @@ class ControllerNode(LifecycleNode):
         if kind == "mpc":
             ctrl = MPCController(
                 car.params, self.p("mpc_config"), delay={"mode": self.p("delay_mode")}, rate_hz=rate
+            )
+        elif kind.startswith("gp-"):  # gp-mpc, gp-mean-mpc, gp-mpc-online (adapts off the timer)
+            if not self.p("gp_file"):
+                raise ValueError(f"controller {kind!r} needs the gp_file parameter")
+            ctrl = make_controller(
+                kind,
+                car.params,
+                gp=self.p("gp_file"),
+                config=self.p("mpc_config"),
+                delay={"mode": self.p("delay_mode")},
+                rate_hz=rate,
             )
         else:
             ctrl = make_controller(kind, car.params)
@@ -270,8 +282,10 @@ class ControllerNode(LifecycleNode):
             "tick_time_s": (time.perf_counter() - t0),
             "fallbacks": self.loop.events.get("controller fallback", 0),
             "safe_ticks": sum(v for k, v in self.loop.events.items() if k.startswith("safe:")),
-            "gp_std_vy": "n/a (physics-only controller)",
         }
+        for key in ("gp_std_ec_m", "gp_std_vy_mps", "gp_std_r_radps", "gp_friction_factor_min"):
+            if key in out.info:
+                values[key] = float(out.info[key])
         values.update(self.output.stats)
         self.pub_diag.publish(
             C.diagnostics_msg(stamp, "festgp controller", level, out.fault or "ok", values)

@@ -114,7 +114,7 @@ def patches_from_track(track, patches) -> PatchField:
     rows = []
     for p in patches:
         for s in np.arange(p.s_start_m, p.s_end_m + 1e-9, 1.0):
-            c = track.interpolate(s)[0]
+            c = np.asarray(track.interpolate(s).xy)
             rows.append([c[0], c[1], p.half_width_m, p.mu_scale])
     return PatchField(jnp.asarray(np.array(rows, dtype=float).reshape(-1, 4)))
 

@@ -1,0 +1,108 @@
+"""Settings of the ablation study (``data/ablation/<name>.yaml``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from festgp.errors import InputFileError
+from festgp.yamlconfig import build, read_yaml
+
+ABLATION_DIR = Path(__file__).resolve().parents[2] / "data" / "ablation"
+CONTROLLERS = ("mpc", "gp-mean-mpc", "gp-mpc")
+"""physics-only MPC (fitted parameters), GP-mean MPC, GP-MPC with variance tightening."""
+
+
+class AblationConfigError(InputFileError):
+    """An ablation YAML with an unknown key or an impossible value."""
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Training laps: the physics MPC on the training tracks at each of ``cautions`` (so the
+    data span the speeds the races reach; a GP is only trusted near its data), bags recorded."""
+
+    tracks: tuple[str, ...] = ("trackdrive-11", "trackdrive-12")
+    controller: str = "mpc"
+    cautions: tuple[float, ...] = (0.6, 0.75)
+    laps: int = 3
+    plant: str = "fest18_real"
+    seed: int = 100
+
+
+@dataclass(frozen=True)
+class Fit:
+    """System identification (festgp.physics.sysid.fit_logs) settings."""
+
+    enabled: bool = True
+    adam_steps: int = 150
+    lbfgs_steps: int = 10
+    horizon_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class GPTraining:
+    n_inducing: int = 50
+    steps: int = 300
+    step_s: float = 0.1
+    min_speed_mps: float = 4.0
+
+
+@dataclass(frozen=True)
+class Race:
+    """Tuning on the training tracks (the best safe caution per controller), then the races."""
+
+    test_tracks: tuple[str, ...] = ("festgp-trackdrive", "trackdrive-21")
+    plants: tuple[str, ...] = ("fest18_real", "fest18_real_patch", "fest18_real_bias")
+    seeds: tuple[int, ...] = (0, 1)
+    controllers: tuple[str, ...] = CONTROLLERS
+    cautions: tuple[float, ...] = (0.7, 0.75, 0.8, 0.85, 0.9)
+    tune_plant: str = "fest18_real"
+    laps: int = 2
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    recording: Recording = field(default_factory=Recording)
+    fit: Fit = field(default_factory=Fit)
+    gp: GPTraining = field(default_factory=GPTraining)
+    race: Race = field(default_factory=Race)
+    horizons_s: tuple[float, ...] = (0.5, 1.0, 2.0)
+    source: str = ""
+
+
+def validate(cfg: AblationConfig, path) -> None:
+    bad = [c for c in cfg.race.controllers if c not in CONTROLLERS]
+    if bad:
+        raise AblationConfigError(path, f"unknown controller(s) {bad}; use {CONTROLLERS}", "race")
+    checks = {
+        "recording.laps": cfg.recording.laps >= 1,
+        "recording.cautions": bool(cfg.recording.cautions)
+        and all(0 < c <= 1.2 for c in cfg.recording.cautions),
+        "recording.tracks": len(cfg.recording.tracks) >= 1,
+        "race.test_tracks": len(cfg.race.test_tracks) >= 1,
+        "race.cautions": bool(cfg.race.cautions) and all(0 < c <= 1.2 for c in cfg.race.cautions),
+        "race.laps": cfg.race.laps >= 2,
+        "gp.n_inducing": cfg.gp.n_inducing >= 4,
+    }
+    overlap = set(cfg.recording.tracks) & set(cfg.race.test_tracks)
+    if overlap:
+        raise AblationConfigError(
+            path, f"test tracks {sorted(overlap)} are also training tracks", "race.test_tracks"
+        )
+    for name, ok in checks.items():
+        if not ok:
+            raise AblationConfigError(path, "impossible value", name)
+
+
+def load_ablation_config(name_or_path: str | Path = "default") -> AblationConfig:
+    """``data/ablation/<name>.yaml`` or a path."""
+    path = Path(name_or_path)
+    if not path.suffix and not path.exists():
+        path = ABLATION_DIR / f"{path}.yaml"
+    cfg = build(AblationConfig, read_yaml(path, AblationConfigError), path, AblationConfigError)
+    from dataclasses import replace
+
+    cfg = replace(cfg, source=str(path.resolve()))
+    validate(cfg, path)
+    return cfg

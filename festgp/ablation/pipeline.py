@@ -1,0 +1,378 @@
+"""The ablation pipeline (see :mod:`festgp.ablation`); every step writes under ``out``:
+
+    out/train/<track>/         training runs (bags) recorded with a cautious physics MPC
+    out/fit/vehicle.yaml       physics fitted to them by gradient descent (festgp.physics.sysid)
+    out/gp/gp.npz              the GP residual trained on them against the fitted physics
+    out/tune/, out/race/       one summary JSON per run (festgp.sweep; ``resume`` skips done ones)
+    out/model_rmse/            prediction RMSE of the fitted physics and physics + GP on test logs
+    out/summary.json, table.md, ablation.png
+
+Honesty rules: test tracks and plant variants are never used for training or tuning; each
+controller gets its best *safe* caution on the training tracks (fastest with no cone, no track-limit
+violation and not aborted, on every training track), then races the test set at it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from festgp.ablation.config import AblationConfig
+from festgp.ablation.jobs import drive
+from festgp.stats import percentiles
+
+JOB = "festgp.ablation.jobs:drive"
+
+
+def _say(progress, msg: str) -> None:
+    if progress:
+        print(msg, flush=True)
+
+
+def _run(jobs, out_dir: Path, address, workers, progress, resume=True) -> dict:
+    from festgp.sweep import run_jobs
+
+    return run_jobs(
+        jobs, workers=workers, address=address, progress=progress, out_dir=out_dir, resume=resume
+    )
+
+
+def _safe(r: dict) -> bool:
+    return (
+        r.get("aborted") is None
+        and r.get("laps_completed", 0) >= 1
+        and r.get("cones_hit", 1) == 0
+        and r.get("track_limit_violations", 1) == 0
+    )
+
+
+def _flying_ratio(r: dict) -> float:
+    """Mean lap-time ratio to the QSS limit over the flying laps (lap 2 on), NaN if none."""
+    ratios = r.get("lap_time_ratio_to_qss") or []
+    flying = ratios[1:] if len(ratios) > 1 else []
+    return float(np.mean(flying)) if flying else float("nan")
+
+
+def record_training(cfg: AblationConfig, out: Path, address, workers, progress) -> list[str]:
+    from festgp.sweep import Job
+
+    rc = cfg.recording
+    jobs = [
+        Job(
+            key=f"record-{t}-c{c:g}",
+            fn=JOB,
+            kwargs=dict(
+                track=t,
+                controller=rc.controller,
+                caution=c,
+                laps=rc.laps,
+                plant=rc.plant,
+                seed=rc.seed + i,
+                out=str(out / "train" / f"{t}-c{c:g}"),
+                record=True,
+            ),
+        )
+        for t in rc.tracks
+        for i, c in enumerate(rc.cautions)
+    ]
+    res = _run(jobs, out / "train" / "results", address, workers, progress)
+    bags = []
+    for j in jobs:
+        r = res[j.key]
+        if not r.ok:
+            raise RuntimeError(f"training run {j.key} failed: {r.error}")
+        bags.append(r.value["bag"])
+    return bags
+
+
+def fit_physics(cfg: AblationConfig, bags, out: Path, progress) -> tuple[Path, dict]:
+    from festgp.physics.params import DEFAULT_CAR_FILE
+    from festgp.physics.sysid import FitOptions, fit_logs
+
+    folder = out / "fit"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "vehicle.yaml"
+    if not cfg.fit.enabled:
+        return DEFAULT_CAR_FILE, {"enabled": False}
+    t0 = time.perf_counter()
+    res = fit_logs(
+        bags,
+        horizon_s=cfg.fit.horizon_s,
+        options=FitOptions(adam_steps=cfg.fit.adam_steps, lbfgs_steps=cfg.fit.lbfgs_steps),
+    )
+    res.write_yaml(path)
+    (folder / "fit.txt").write_text(res.table())
+    _say(progress, res.table())
+    info = {
+        "seconds": time.perf_counter() - t0,
+        "val_loss_nominal": res.val_loss_nominal,
+        "val_loss": res.val_loss,
+        "val_rmse": {k: list(v) for k, v in res.val_rmse.items()},
+        "stop_reason": res.stop_reason,
+    }
+    return path, info
+
+
+def train_residual_gp(cfg: AblationConfig, bags, car_file, out: Path, progress):
+    from festgp.gp import TrainConfig, save_gp, train_gp
+    from festgp.gp.data import pairs_from_logs
+    from festgp.logs import load_dataset
+    from festgp.physics.params import load_car
+    from festgp.physics.sysid_data import from_dataset
+
+    t0 = time.perf_counter()
+    params = load_car(car_file).params
+    logs = [from_dataset(load_dataset(b)) for b in bags]
+    pairs = pairs_from_logs(logs, params, step_s=cfg.gp.step_s, min_speed_mps=cfg.gp.min_speed_mps)
+    res = train_gp(
+        pairs.x,
+        pairs.y,
+        config=TrainConfig(n_inducing=cfg.gp.n_inducing, steps=cfg.gp.steps),
+        provenance={"logs": [str(b) for b in bags], "physics": str(car_file)},
+    )
+    folder = out / "gp"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = save_gp(folder / "gp.npz", res.predictor, res.metadata())
+    info = {"seconds": time.perf_counter() - t0, "pairs": len(pairs), "dropped": pairs.dropped}
+    _say(progress, f"GP: {len(pairs)} training pairs, {info['seconds']:.1f} s")
+    return Path(path), info
+
+
+def _race_jobs(cfg, tracks, plants, seeds, controllers_cautions, car, gp, folder: Path):
+    from festgp.sweep import Job
+
+    jobs = []
+    for track in tracks:
+        for plant in plants:
+            for seed in seeds:
+                for ctrl, caution in controllers_cautions:
+                    key = f"{ctrl}-c{caution:g}-{track}-{plant}-s{seed}"
+                    kw = dict(
+                        track=track,
+                        controller=ctrl,
+                        caution=caution,
+                        laps=cfg.race.laps,
+                        plant=plant,
+                        seed=seed,
+                        car=str(car),
+                        gp=str(gp),
+                        out=str(folder / key),
+                    )
+                    jobs.append(Job(key=key, fn=JOB, kwargs=kw))
+    return jobs
+
+
+def tune(cfg, car, gp, out: Path, address, workers, progress) -> tuple[dict, dict]:
+    """Best safe caution per controller on the training tracks."""
+    pairs = [(c, k) for c in cfg.race.controllers for k in cfg.race.cautions]
+    jobs = _race_jobs(
+        cfg, cfg.recording.tracks, (cfg.race.tune_plant,), (0,), pairs, car, gp, out / "tune"
+    )
+    res = _run(jobs, out / "tune" / "results", address, workers, progress)
+    chosen, table = {}, {}
+    for ctrl in cfg.race.controllers:
+        best = None
+        for caution in cfg.race.cautions:
+            runs = [res[j.key] for j in jobs if j.kwargs["controller"] == ctrl
+                    and j.kwargs["caution"] == caution]  # fmt: skip
+            ok = all(r.ok and _safe(r.value) for r in runs)
+            ratio = float(np.nanmean([_flying_ratio(r.value) for r in runs if r.ok] or [np.nan]))
+            table[f"{ctrl}@{caution:g}"] = {"safe": ok, "flying_ratio": ratio}
+            if ok and np.isfinite(ratio) and (best is None or ratio < best[1]):
+                best = (caution, ratio)
+        chosen[ctrl] = best[0] if best else min(cfg.race.cautions)
+        table[f"{ctrl}:chosen"] = {"caution": chosen[ctrl], "found_safe": best is not None}
+    return chosen, table
+
+
+def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
+    """Multi-step prediction RMSE on one log per test track (physics MPC at caution 0.7, plant
+    fest18_real, seed 0), for the nominal physics, the fitted physics and fitted + GP."""
+    from festgp.gp import load_gp
+    from festgp.physics.params import load_car
+    from festgp.sim.validation import validate_bag
+
+    pred = load_gp(gp)
+    rows = {}
+    for track in cfg.race.test_tracks:
+        folder = out / "model_rmse" / track
+        r = drive(track=track, controller="mpc", caution=0.7, laps=2, plant="fest18_real",
+                  seed=0, car=str(car), out=str(folder), record=True)  # fmt: skip
+        kw = dict(reference="slam", steering="measured", horizons_s=cfg.horizons_s)
+        fitted = validate_bag(r["bag"], load_car(car).params, gp=pred, **kw)
+        nominal = validate_bag(r["bag"], load_car().params, **kw)
+        fitted.to_json(folder / "validation.json")
+        rows[track] = {
+            "nominal": _rmse_dict(nominal.rmse["dynamic"]),
+            "fitted": _rmse_dict(fitted.rmse["dynamic"]),
+            "fitted+gp": _rmse_dict(fitted.rmse["dynamic+gp"]),
+        }
+    _say(progress, f"model RMSE: {json.dumps(rows)[:400]}")
+    return rows
+
+
+def _rmse_dict(by_h: dict) -> dict:
+    return {f"{h:g}": {k: float(v) for k, v in m.items()} for h, m in by_h.items()}
+
+
+def _table(cfg, chosen, races: dict, rmse: dict) -> dict:
+    models = {"mpc": "fitted", "gp-mean-mpc": "fitted+gp", "gp-mpc": "fitted+gp"}
+    out = {}
+    for ctrl in cfg.race.controllers:
+        runs = [r for k, r in races.items() if k.startswith(f"{ctrl}-c")]
+        vals = [r.value for r in runs if r.ok]
+        ratios = [_flying_ratio(v) for v in vals]
+        rm = {}
+        for h in (f"{h:g}" for h in cfg.horizons_s):
+            for metric in ("vy_rmse_mps", "r_rmse_radps", "pos_rmse_m"):
+                rm[f"{metric}@{h}s"] = float(
+                    np.mean([rmse[t][models[ctrl]][h][metric] for t in rmse])
+                )
+        out[ctrl] = {
+            "caution": chosen[ctrl],
+            "runs": len(runs),
+            "failed_runs": len(runs) - len(vals),
+            "median_lap_ratio_to_qss": float(np.nanmedian(ratios)) if ratios else None,
+            "cones": int(sum(v.get("cones_hit", 0) for v in vals)),
+            "violations": int(sum(v.get("track_limit_violations", 0) for v in vals)),
+            "aborted": int(sum(v.get("aborted") is not None for v in vals)),
+            "max_abs_lateral_error_m": float(max(v["max_abs_lateral_error_m"] for v in vals))
+            if vals
+            else None,
+            "step_p99_ms": percentiles([v["step_time_ms"]["p99"] for v in vals]).get("median"),
+            "prediction_rmse": rm,
+        }
+    return out
+
+
+def _markdown(table: dict, horizons) -> str:
+    h1 = "1" if 1.0 in horizons else f"{horizons[0]:g}"
+    lines = [
+        f"| controller | caution | median lap / QSS | cones | violations | aborted | max abs e m "
+        f"| step p99 ms | v_y RMSE {h1} s | r RMSE {h1} s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c, r in table.items():
+        rm = r["prediction_rmse"]
+        lines.append(
+            f"| {c} | {r['caution']:g} | {r['median_lap_ratio_to_qss']:.3f} | {r['cones']} | "
+            f"{r['violations']} | {r['aborted']} | {r['max_abs_lateral_error_m']:.2f} | "
+            f"{r['step_p99_ms']:.1f} | {rm[f'vy_rmse_mps@{h1}s']:.3f} | "
+            f"{rm[f'r_rmse_radps@{h1}s']:.3f} |"
+        )
+    return "\n".join(lines)
+
+
+def _plot(table: dict, races: dict, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    ctrls = list(table)
+    for i, c in enumerate(ctrls):
+        vals = [_flying_ratio(r.value) for k, r in races.items() if k.startswith(f"{c}-c") and r.ok]
+        axes[0].scatter(np.full(len(vals), i) + np.linspace(-0.1, 0.1, len(vals)), vals, s=18)
+        axes[0].plot([i - 0.25, i + 0.25], [table[c]["median_lap_ratio_to_qss"]] * 2, "k-")
+    axes[0].set_xticks(range(len(ctrls)), ctrls)
+    axes[0].set_ylabel("flying lap time / QSS limit")
+    axes[0].set_title("races on test tracks and plant variants (dots: runs, bar: median)")
+    keys = list(next(iter(table.values()))["prediction_rmse"])
+    hs = sorted({k.split("@")[1] for k in keys}, key=lambda s: float(s[:-1]))
+    for c in ctrls:
+        rm = table[c]["prediction_rmse"]
+        axes[1].plot([float(h[:-1]) for h in hs], [rm[f"vy_rmse_mps@{h}"] for h in hs], "o-",
+                     label=f"{c}: v_y (m/s)")  # fmt: skip
+        axes[1].plot([float(h[:-1]) for h in hs], [rm[f"r_rmse_radps@{h}"] for h in hs], "s--",
+                     label=f"{c}: r (rad/s)")  # fmt: skip
+    axes[1].set_xlabel("prediction horizon (s)")
+    axes[1].set_ylabel("RMSE on test logs")
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "ablation.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_ablation(
+    cfg: AblationConfig,
+    out: str | Path,
+    *,
+    address: str | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    on_stage: Callable[[str], None] | None = None,
+) -> dict:
+    """The whole study (module docstring); returns and writes ``out/summary.json``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    times = {}
+
+    def stage(name):
+        times[name] = time.perf_counter()
+        _say(progress, f"== {name}")
+        if on_stage:
+            on_stage(name)
+
+    stage("record training laps")
+    bags = record_training(cfg, out, address, workers, progress)
+    stage("fit physics")
+    car, fit_info = fit_physics(cfg, bags, out, progress)
+    stage("train GP")
+    gp, gp_info = train_residual_gp(cfg, bags, car, out, progress)
+    training_s = time.perf_counter() - times["fit physics"]
+    stage("tune cautions on training tracks")
+    chosen, tuning = tune(cfg, car, gp, out, address, workers, progress)
+    _say(progress, f"chosen cautions: {chosen}")
+    stage("race on test tracks")
+    pairs = [(c, chosen[c]) for c in cfg.race.controllers]
+    rc = cfg.race
+    jobs = _race_jobs(cfg, rc.test_tracks, rc.plants, rc.seeds, pairs, car, gp, out / "race")
+    races = _run(jobs, out / "race" / "results", address, workers, progress)
+    stage("model RMSE on test logs")
+    rmse = model_rmse(cfg, car, gp, out, progress)
+    table = _table(cfg, chosen, races, rmse)
+    md = _markdown(table, cfg.horizons_s)
+    base = table.get("mpc", {}).get("median_lap_ratio_to_qss")
+    comparison = {}
+    for c in ("gp-mean-mpc", "gp-mpc"):
+        if c in table and base:
+            comparison[c] = {
+                "lap_time_change_vs_mpc": table[c]["median_lap_ratio_to_qss"] / base - 1.0,
+                "vy_rmse_change_1s": table[c]["prediction_rmse"].get("vy_rmse_mps@1s", np.nan)
+                / table["mpc"]["prediction_rmse"].get("vy_rmse_mps@1s", np.nan)
+                - 1.0,
+                "r_rmse_change_1s": table[c]["prediction_rmse"].get("r_rmse_radps@1s", np.nan)
+                / table["mpc"]["prediction_rmse"].get("r_rmse_radps@1s", np.nan)
+                - 1.0,
+            }
+    summary = {
+        "config": cfg.source,
+        "table": table,
+        "comparison": comparison,
+        "chosen_caution": chosen,
+        "tuning": tuning,
+        "model_rmse": rmse,
+        "fit": fit_info,
+        "gp": gp_info,
+        "training_pipeline_s": training_s,
+        "stage_started_s": {k: v - t0 for k, v in times.items()},
+        "total_s": time.perf_counter() - t0,
+        "failed_runs": {k: r.error for k, r in races.items() if not r.ok},
+        "artifacts": {"car": str(car), "gp": str(gp), "training_bags": bags},
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    (out / "table.md").write_text(md + "\n")
+    try:
+        summary["plot"] = str(_plot(table, races, out))
+    except Exception as exc:  # a plot must not lose the results
+        summary["plot_error"] = str(exc)
+    _say(progress, md)
+    return summary

@@ -1,0 +1,59 @@
+"""End-to-end small ablation: record -> fit -> GP -> tune -> race -> table."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from festgp.ablation.config import AblationConfig, AblationConfigError, validate
+
+
+def tiny() -> AblationConfig:
+    cfg = AblationConfig()
+    return replace(
+        cfg,
+        recording=replace(cfg.recording, tracks=("trackdrive-11",), cautions=(0.6, 0.75), laps=1),
+        fit=replace(cfg.fit, adam_steps=30, lbfgs_steps=0),
+        gp=replace(cfg.gp, n_inducing=30, steps=100),
+        race=replace(
+            cfg.race,
+            test_tracks=("festgp-trackdrive",),
+            plants=("fest18_real",),
+            seeds=(0,),
+            cautions=(0.75,),
+            laps=2,
+        ),
+        horizons_s=(0.5, 1.0),
+        source="tiny",
+    )
+
+
+def test_overlapping_train_and_test_tracks_are_refused():
+    cfg = tiny()
+    bad = replace(cfg, race=replace(cfg.race, test_tracks=("trackdrive-11",)))
+    with pytest.raises(AblationConfigError, match="also training"):
+        validate(bad, "tiny")
+
+
+@pytest.mark.slow
+def test_small_ablation_end_to_end(tmp_path):
+    from festgp.ablation import run_ablation
+
+    summary = run_ablation(tiny(), tmp_path, workers=2, progress=False)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["table"].keys() == summary["table"].keys() == {"mpc", "gp-mean-mpc", "gp-mpc"}
+    for name, row in summary["table"].items():
+        assert row["runs"] == 1 and row["failed_runs"] == 0, (name, summary["failed_runs"])
+        assert row["median_lap_ratio_to_qss"] > 1.0  # never faster than the physical limit
+    # the learned model predicts the test log better than the fitted physics alone
+    phys = summary["table"]["mpc"]["prediction_rmse"]
+    gp = summary["table"]["gp-mpc"]["prediction_rmse"]
+    assert gp["vy_rmse_mps@1s"] < phys["vy_rmse_mps@1s"]
+    assert (tmp_path / "table.md").read_text().count("|") > 20
+    assert (tmp_path / "ablation.png").stat().st_size > 10_000
+    assert (
+        summary["training_pipeline_s"] > 0
+        and summary["fit"]["val_loss"] <= summary["fit"]["val_loss_nominal"]
+    )
