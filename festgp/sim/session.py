@@ -51,6 +51,13 @@ def _gp_mpc(tighten: bool):
     return make
 
 
+def _gp_mpc_online(params, gp=None, adapt=None, **options):
+    """GP-MPC adapting its GP online (festgp.mpc.adapt); ``adapt``: AdaptConfig fields."""
+    from festgp.mpc.adapt import AdaptConfig, OnlineAdapter
+
+    return OnlineAdapter(_gp_mpc(True)(params, gp=gp, **options), AdaptConfig(**(adapt or {})))
+
+
 CONTROLLERS = dict(BASELINES)
 CONTROLLERS.update(
     {
@@ -58,6 +65,7 @@ CONTROLLERS.update(
         "mpc-ipopt": _mpc("ipopt"),
         "linear-mpc": _mpc("rti", "linear"),
         "gp-mpc": _gp_mpc(True),
+        "gp-mpc-online": _gp_mpc_online,
         "gp-mean-mpc": _gp_mpc(False),
     }
 )
