@@ -1,6 +1,7 @@
 """Frozen dataclasses from YAML: every key checked, unknown keys and wrong types rejected.
 
-Shared by the plant files (:mod:`festgp.sim.config`) and the MPC files (:mod:`festgp.mpc.config`).
+Shared by the plant files (:mod:`festgp.sim.config`), the MPC files (:mod:`festgp.mpc.config`)
+and the ablation files (:mod:`festgp.ablation.config`); :func:`load_config` is their loader.
 A missing key takes the dataclass default; an unknown key, a wrong type or an unreadable file is
 one error of the caller's :class:`~festgp.errors.InputFileError` subclass naming file and field.
 """
@@ -15,6 +16,19 @@ from typing import Any
 import yaml
 
 from festgp.errors import InputFileError
+
+
+def load_config(cls, name_or_path, folder: Path, error: type[InputFileError], validate=None):
+    """``cls`` from a YAML file; a bare name means ``folder/<name>.yaml``. The result's
+    ``source`` is the resolved path; ``validate(cfg, path)`` then checks the values."""
+    path = Path(name_or_path)
+    if not path.suffix and not path.exists():
+        path = Path(folder) / f"{path}.yaml"
+    cfg = build(cls, read_yaml(path, error), path, error)
+    cfg = dataclasses.replace(cfg, source=str(path.resolve()))
+    if validate is not None:
+        validate(cfg, path)
+    return cfg
 
 
 def read_yaml(path: Path, error: type[InputFileError]) -> dict:

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from festgp.errors import InputFileError
-from festgp.yamlconfig import build, read_yaml
+from festgp.yamlconfig import load_config
 
 ABLATION_DIR = Path(__file__).resolve().parents[2] / "data" / "ablation"
 CONTROLLERS = ("mpc", "gp-mean-mpc", "gp-mpc")
@@ -97,12 +97,4 @@ def validate(cfg: AblationConfig, path) -> None:
 
 def load_ablation_config(name_or_path: str | Path = "default") -> AblationConfig:
     """``data/ablation/<name>.yaml`` or a path."""
-    path = Path(name_or_path)
-    if not path.suffix and not path.exists():
-        path = ABLATION_DIR / f"{path}.yaml"
-    cfg = build(AblationConfig, read_yaml(path, AblationConfigError), path, AblationConfigError)
-    from dataclasses import replace
-
-    cfg = replace(cfg, source=str(path.resolve()))
-    validate(cfg, path)
-    return cfg
+    return load_config(AblationConfig, name_or_path, ABLATION_DIR, AblationConfigError, validate)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from festgp.errors import InputFileError
-from festgp.yamlconfig import build, read_yaml
+from festgp.yamlconfig import load_config
 
 MPC_DIR = Path(__file__).resolve().parents[2] / "data" / "mpc"
 
@@ -222,10 +222,4 @@ def validate(cfg: MPCConfig, path: Path) -> None:
 
 def load_mpc_config(path: str | Path = "default") -> MPCConfig:
     """Read an MPC YAML file (a bare name means ``data/mpc/<name>.yaml``)."""
-    path = Path(path)
-    if not path.suffix and not path.exists():
-        path = MPC_DIR / f"{path}.yaml"
-    cfg = build(MPCConfig, read_yaml(path, MPCConfigError), path, MPCConfigError)
-    cfg = dataclasses.replace(cfg, source=str(path.resolve()))
-    validate(cfg, path)
-    return cfg
+    return load_config(MPCConfig, path, MPC_DIR, MPCConfigError, validate)

@@ -8,12 +8,11 @@ them. A missing section takes its defaults; an unknown key or a wrong type is on
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from festgp.errors import InputFileError
-from festgp.yamlconfig import build, read_yaml
+from festgp.yamlconfig import load_config
 
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
 PLANTS_DIR = DATA_DIR / "plants"
@@ -155,14 +154,7 @@ def ideal() -> PlantConfig:
 
 def load_plant_config(path: str | Path) -> PlantConfig:
     """Read a plant YAML file (a bare name means ``data/plants/<name>.yaml``)."""
-    path = Path(path)
-    if not path.suffix and not path.exists():
-        path = PLANTS_DIR / f"{path}.yaml"
-    raw = read_yaml(path, PlantConfigError)
-    cfg = build(PlantConfig, raw, path, PlantConfigError)
-    cfg = dataclasses.replace(cfg, source=str(path.resolve()))
-    _validate(cfg, path)
-    return cfg
+    return load_config(PlantConfig, path, PLANTS_DIR, PlantConfigError, _validate)
 
 
 def _validate(cfg: PlantConfig, path: Path) -> None:
