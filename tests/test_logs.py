@@ -472,5 +472,20 @@ def test_topic_table_matches_model_and_docs():
         assert spec.name in text and spec.msgtype in text
     for name in LogDataset.ARRAYS:
         assert f"`{name}`" in text, name
-    assert "rclpy" not in sys.modules
     json.dumps({k: v.rate_hz for k, v in T.TOPICS.items()})
+
+
+def test_core_library_imports_no_ros():
+    """Only festgp.ros may import rclpy (checked in a fresh interpreter: the test session itself
+    has rclpy loaded by the ROS tests)."""
+    import subprocess
+
+    code = (
+        "import sys\n"
+        "import festgp.logs, festgp.physics.sysid, festgp.mpc.controller, festgp.mpc.adapt\n"
+        "import festgp.gp, festgp.onboard.loop, festgp.onboard.replay, festgp.can\n"
+        "import festgp.sim.session, festgp.ablation, festgp.sweep, festgp.cli\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rclpy_msgs'))\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
