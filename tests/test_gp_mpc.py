@@ -83,15 +83,17 @@ def test_variance_grows_along_the_horizon_and_away_from_the_data(gp_controller):
 
 
 def test_tightening_is_bounded_and_slows_where_unsure(gp_controller, params):
-    from festgp.mpc.uncertainty import tightening
+    from festgp.mpc.uncertainty import road_mu_g, tightening
 
     cfg = gp_controller.config.uncertainty
     lat_max = gp_controller.config.constraints.lateral_max
     n = 20
     small = tightening(
-        np.full(n, 0.01), np.full(n, 0.01), np.full(n, 0.01), 10.0, cfg, lat_max, params
+        np.full(n, 0.01), np.full(n, 0.01), np.full(n, 0.01), 10.0, cfg, lat_max, road_mu_g(params)
     )
-    big = tightening(np.full(n, 5.0), np.full(n, 5.0), np.full(n, 5.0), 10.0, cfg, lat_max, params)
+    big = tightening(
+        np.full(n, 5.0), np.full(n, 5.0), np.full(n, 5.0), 10.0, cfg, lat_max, road_mu_g(params)
+    )
     assert np.all(small[0] < 0.05) and np.all(small[2] > 0.95)
     assert np.all(big[0] == cfg.max_margin_m)
     assert np.all(big[1] == cfg.max_lateral_fraction * lat_max)

@@ -54,7 +54,7 @@ from festgp.mpc.problem import (
 )
 from festgp.mpc.reference import known_path_end, stage_parameters
 from festgp.mpc.rti import RTIResult, RTISolver
-from festgp.mpc.uncertainty import make_propagator, tightening
+from festgp.mpc.uncertainty import make_propagator, road_mu_g, tightening
 from festgp.physics.ops import NUMPY
 from festgp.physics.params import VehicleParams
 from festgp.stats import percentiles
@@ -111,6 +111,7 @@ class MPCController:
         self.name = name or f"{base}{suffix}"
         self.tighten = gp is not None and cfg.uncertainty.enabled
         self.propagate = make_propagator(self.ocp) if self.tighten else None
+        self.mu_g = road_mu_g(params) if self.tighten else None
         self.predictor = DelayPredictor(self.model_params, cfg.delay.prediction_dt_s)
         self.buffer = CommandBuffer()
         self.qss_car = qss_car_from_params(params)
@@ -361,7 +362,7 @@ class MPCController:
             zbar[1:, IVX],
             self.config.uncertainty,
             self.config.constraints.lateral_max,
-            self.params,
+            self.mu_g,
         )
         pstage[:, PMARGIN], pstage[:, PLATRED], pstage[:, PFRIC] = margin, lat, fric
         return {

@@ -56,16 +56,21 @@ def make_propagator(ocp: OCP):
     return jax.jit(run)
 
 
+def road_mu_g(params) -> float:
+    """Admissible acceleration mu g (m/s^2) of the front tyre at its static load."""
+    vp = vehicle_of(params)
+    fz = 0.25 * float(vp.chassis.mass_kg) * G_MPS2  # a tyre's static load
+    return G_MPS2 * float(vp.tyre_front.peak_factor(fz)) / fz
+
+
 def tightening(
-    std_ec, std_vy, std_r, vx, cfg: Uncertainty, lateral_max: float, params
+    std_ec, std_vy, std_r, vx, cfg: Uncertainty, lateral_max: float, mu_g: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(extra track margin m, |v_y| limit reduction m/s, friction usage factor) per stage."""
+    """(extra track margin m, |v_y| limit reduction m/s, friction usage factor) per stage;
+    ``mu_g`` from :func:`road_mu_g` (computed once per controller)."""
     std_ec, std_vy, std_r = (np.asarray(a, dtype=float) for a in (std_ec, std_vy, std_r))
     margin = np.minimum(cfg.track_sigmas * std_ec, cfg.max_margin_m)
     lat = np.minimum(cfg.lateral_sigmas * std_vy, cfg.max_lateral_fraction * lateral_max)
-    vp = vehicle_of(params)
-    fz = 0.25 * float(vp.chassis.mass_kg) * G_MPS2  # a tyre's static load
-    mu_g = G_MPS2 * float(vp.tyre_front.peak_factor(fz)) / fz
     ay_std = np.abs(np.asarray(vx, dtype=float)) * std_r
     fric = np.maximum(1.0 / (1.0 + cfg.friction_sigmas * ay_std / mu_g), cfg.min_friction_factor)
     return margin, lat, fric

@@ -88,6 +88,7 @@ class SimBridgeNode(Node):
         self.body = np.array([x0, y0, yaw0, 0.0, 0.0, 0.0])
         self.max_abs_e_m = 0.0
         self.dbc = load_dbc()
+        self._command_id = self.dbc.get_message_by_name(COMMAND_MESSAGE).frame_id
         self.bus = ManagedBus(
             CanConfig(interface=p("can_interface"), channel=p("can_channel")),
             name="sim CAN",
@@ -123,7 +124,7 @@ class SimBridgeNode(Node):
     # ------------------------------------------------------------------ CAN in
     def _read_commands(self, now_s: float) -> None:
         for msg in self.bus.receive(now_s):
-            if msg.arbitration_id != self.dbc.get_message_by_name(COMMAND_MESSAGE).frame_id:
+            if msg.arbitration_id != self._command_id:
                 continue
             try:
                 frame = decode(msg, self.dbc)
