@@ -130,7 +130,14 @@ def bench_mpc(laps: int = 2) -> dict:
     same recorded problems, lap time vs QSS, and the baselines on the same plant."""
     from festgp.control.baselines import BASELINES
     from festgp.mpc.controller import MPCController
-    from festgp.mpc.study import drive, make_plant, record_solver_calls, replay_with_ipopt
+    from festgp.mpc.study import (
+        drive,
+        make_plant,
+        record_qps,
+        record_solver_calls,
+        replay_qps,
+        replay_with_ipopt,
+    )
     from festgp.sim.session import qss_reference
     from festgp.stats import percentiles
     from festgp.track import load_track
@@ -143,9 +150,20 @@ def bench_mpc(laps: int = 2) -> dict:
     qss = qss_reference(track, params)
     mpc = MPCController(params)
     calls = record_solver_calls(mpc)
+    qps = record_qps(mpc)
     s, _ = drive(track, mpc, plant, laps, qss)
     rti_ms = [c["ms"] for c in calls]
     ipopt = replay_with_ipopt(mpc, calls)
+    qp_solvers = {
+        mpc.config.solver.qp_solver: {
+            "solve_ms": percentiles([q["ms"] for q in qps], count=True),
+            "iterations": percentiles([q["iterations"] for q in qps]),
+            "in_the_loop": True,
+        }
+    }
+    for other in ("piqp", "osqp"):
+        if other not in qp_solvers:
+            qp_solvers[other] = replay_qps(mpc, qps, other)
     out = {
         "track": str(FSG_TRACK.name),
         "qss_lap_time_s": qss,
@@ -161,6 +179,7 @@ def bench_mpc(laps: int = 2) -> dict:
             "aborted": s["aborted"],
         },
         "ipopt_same_problems": ipopt,
+        "qp_solvers": qp_solvers,
     }
     out["ipopt_over_rti_p99"] = ipopt["solve_ms"]["p99"] / out["mpc"]["rti_solve_ms"]["p99"]
     rti_med = out["mpc"]["rti_solve_ms"]["median"]
@@ -211,6 +230,10 @@ def _table(results: dict) -> str:
         ):
             lines.append(f"{label:<60} {v['median']:>9.2f} ms {v['p99']:>9.2f} ms")
         lines.append(f"{'  IPOPT / RTI at p99':<60} {m['ipopt_over_rti_p99']:>9.1f} x")
+        for name, q in m.get("qp_solvers", {}).items():
+            label = f"  QP {name}, the same QPs ({q['iterations']['p99']:.0f} iterations at p99)"
+            v = q["solve_ms"]
+            lines.append(f"{label:<60} {v['median']:>9.2f} ms {v['p99']:>9.2f} ms")
         laps = ", ".join(f"{t:.2f}" for t in r["lap_times_s"])
         label = f"  MPC laps (s), QSS {m['qss_lap_time_s']:.2f} s"
         lines.append(f"{label:<60} {laps}")

@@ -6,6 +6,7 @@ share one compilation. Closed-loop runs are short (a lap or a few seconds).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -170,6 +171,60 @@ def test_rti_converges_and_respects_bounds(cfg, params, track):
     assert np.max(res.w[:, 3:]) < 0.05  # slacks (almost) unused
 
 
+def test_piqp_and_osqp_solve_the_same_qp(ocp, params, track, solver):
+    """Both QP backends on one assembled QP (active bounds: a start outside a 0.3 m band) agree
+    to their tolerances."""
+    from festgp.mpc.qp_backends import OSQPBackend, PIQPBackend
+
+    z, w, p = _guess(ocp, track, noise=1.0)
+    p[:, 5:7] = ocp.config.constraints.track_margin_m + 0.3
+    x0 = z[0].copy()
+    x0[0:2] += 0.8 * np.array([-np.sin(z[0, 2]), np.cos(z[0, 2])])  # starts 0.5 m outside
+    px, q, ax, lo, hi, _ = (np.asarray(v) for v in solver.assemble(z, w, p, x0, 0.0, params))
+    tight = ocp.config.solver
+    tight = dataclasses.replace(
+        tight, osqp_eps_abs=1e-7, osqp_eps_rel=1e-7, osqp_max_iter=50000, piqp_eps_abs=1e-8,
+        piqp_eps_rel=1e-8, piqp_eps_gap=1e-8, piqp_max_iter=100,
+    )  # fmt: skip
+    a = PIQPBackend(solver.structure, tight, 1.0).solve(px, q, ax, lo, hi, 1.0, None)
+    b = OSQPBackend(solver.structure, tight, 10.0).solve(px, q, ax, lo, hi, 10.0, None)
+    assert a.status == "solved" and b.status == "solved", (a.status, b.status)
+    assert a.iterations < 40  # an interior-point method: tens of iterations, not hundreds
+    np.testing.assert_allclose(a.x, b.x, atol=2e-3)
+    a_mat = solver.structure.a_pattern.copy()
+    a_mat.data = ax
+    act = a_mat @ a.x
+    assert np.all(act >= lo - 1e-6) and np.all(act <= hi + 1e-6)  # PIQP's split rows all hold
+    _, dw = solver.structure.split(a.x)
+    assert np.max((w + dw)[:, 3]) > 1e-3  # the tight track is active (its slack is used)
+
+
+def test_power_limit_is_soft_with_the_friction_slack(ocp, params):
+    """6 m/s^2 at 70 m/s (the speed of a diverged plan's tail) needs more than the 80 kW: the
+    power row is violated without slack and satisfied by the friction/power slack (as a hard row
+    it made such QPs infeasible)."""
+    from festgp.mpc.problem import H_NAMES, ISIG_F, PFRIC
+
+    z = np.zeros(NZ)
+    z[3] = 70.0
+    w = np.zeros(NW)
+    w[0] = 6.0
+    p = np.zeros(12)
+    p[PFRIC] = 1.0
+    row = H_NAMES.index("power")
+    h0 = float(ocp.constraints(z, w, p, params)[row])
+    assert h0 > ocp.h_upper[row]
+    w[ISIG_F] = h0 + 0.1
+    assert float(ocp.constraints(z, w, p, params)[row]) <= ocp.h_upper[row]
+
+
+def test_assembler_refuses_other_vehicle_parameters(ocp, params, track, solver):
+    z, w, p = _guess(ocp, track)
+    other = jax.tree_util.tree_map(lambda v: v * 1.01, params)
+    with pytest.raises(ValueError, match="other vehicle parameters"):
+        solver.assemble(z, w, p, z[0], 0.0, other)
+
+
 # ------------------------------------------------------------------ delay compensation
 def test_command_buffer_returns_the_command_in_force():
     buf = CommandBuffer()
@@ -192,6 +247,10 @@ def test_delay_predictor_integrates_the_sent_commands(params):
     assert out[0] == pytest.approx(10.0 * 0.25 + 0.5 * 2.0 * 0.25**2, rel=1e-3)  # straight line
     same, h0 = pred.predict(x, 0.1, 0.1, 0.0, buf)
     assert h0 == 0.0 and np.allclose(same, x)
+    # beyond the first compiled scan length (16 steps): 0.55 s is 55 steps
+    far, h2 = pred.predict(x, pose_time_s=0.0, time_s=0.4, actuation_s=0.15, buffer=buf)
+    assert h2 == pytest.approx(0.55)
+    assert far[0] == pytest.approx(10.0 * 0.55 + 0.5 * 2.0 * 0.55**2, rel=1e-3)
 
 
 # ------------------------------------------------------------------ fallbacks
@@ -252,6 +311,18 @@ def test_fallbacks_shift_then_brake_and_are_counted(controller, track, monkeypat
     stats = c.statistics()["events"]
     assert stats["failed: injected"] == 8
     assert stats["fallback_shift"] == n_shift and stats["fallback_brake"] == 8 - n_shift
+
+
+def test_a_diverged_plan_is_started_over(controller, track):
+    c = controller
+    c.reset(track)
+    assert "fault" not in c.step(_estimate(track, 1.0)).info
+    c.plan_z[25:, 4] = 12.0  # the tail slid off (v_y 12 m/s), as seen at FSG launches
+    cmd = c.step(_estimate(track, 1.05))
+    ev = c.statistics()["events"]
+    assert ev["plan_reset"] == 1 and "fault" not in cmd.info and _in_bounds(c, cmd)
+    assert np.max(np.abs(c.plan_z[:, 4])) < 3.0
+    assert c.step(_estimate(track, 1.1)).info["sqp_iterations"] == 1  # real-time, not the start
 
 
 def test_nan_and_stale_estimates_are_rejected(controller, track):

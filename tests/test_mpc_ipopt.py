@@ -62,6 +62,10 @@ def ocp(params):
             "osqp_max_iter": 20000,
             "osqp_rho": 0.1,
             "osqp_adaptive_rho_interval": 10**9,
+            "piqp_eps_abs": 1e-9,
+            "piqp_eps_rel": 1e-9,
+            "piqp_eps_gap": 1e-9,
+            "piqp_max_iter": 200,
             "time_budget_ms": 1e5,
             "max_residual": 1e-6,
         },
@@ -77,6 +81,12 @@ def ipopt(ocp, params):
 @pytest.fixture(scope="module")
 def rti(ocp, params):
     return RTISolver(ocp, params)
+
+
+@pytest.fixture(scope="module")
+def rti_osqp(ocp, params):
+    cfg = ocp.config.replace(solver={"qp_solver": "osqp"})
+    return RTISolver(OCP.build(cfg, params), params)
 
 
 def make_problem(ocp, track, s0, v0, v_target, offset):
@@ -124,22 +134,30 @@ def checker(ocp, params):
 
 
 @pytest.fixture(scope="module")
-def solved(ocp, track, ipopt, rti, params):
-    """Per case: the problem, IPOPT's solution (cold) and 60 RTI iterations from the same guess."""
-    out = {}
+def solved(ocp, track, ipopt, rti, rti_osqp, params):
+    """Per case: the problem, IPOPT's solution (cold) and 60 RTI iterations from the same guess
+    (PIQP QPs), plus the same with OSQP QPs."""
+    out, osqp_out = {}, {}
     for name, case in CASES.items():
         z, w, pstage, x0 = make_problem(ocp, track, *case)
         ipopt.reset()
         ref = ipopt.solve(z, w, pstage, x0, 0.0, params)
-        rti.reset()
-        sqp = rti.solve(z, w, pstage, x0, 0.0, params, iterations=60, tol=1e-9)
-        out[name] = (z, w, pstage, x0, ref, sqp)
+        sqp = {}
+        for label, solver in (("piqp", rti), ("osqp", rti_osqp)):
+            solver.reset()
+            sqp[label] = solver.solve(z, w, pstage, x0, 0.0, params, iterations=60, tol=1e-9)
+        out[name] = (z, w, pstage, x0, ref, sqp["piqp"])
+        osqp_out[name] = sqp["osqp"]
+    out["osqp"] = osqp_out
     return out
 
 
+@pytest.mark.parametrize("qp_solver", ["piqp", "osqp"])
 @pytest.mark.parametrize("case", list(CASES))
-def test_rti_iterated_to_convergence_matches_ipopt(case, solved, checker, ocp):
+def test_rti_iterated_to_convergence_matches_ipopt(case, qp_solver, solved, checker, ocp):
     _, _, pstage, x0, ref, sqp = solved[case]
+    if qp_solver == "osqp":
+        sqp = solved["osqp"][case]
     assert ref.ok, ref.status
     assert ref.status == "Solve_Succeeded"
     assert sqp.ok, sqp.status

@@ -33,6 +33,14 @@ reference: {speed_caution: 0.75}   # target speed: 0.75 x the QSS profile (track
 solver:
   sqp_iterations: 1
   first_iterations: 8
+  # PIQP (interior point): 12-19 iterations on every QP of an FSG lap, active bounds or not;
+  # OSQP needed up to its cap there (1000 ADMM iterations, 25 ms) in the launch and the corners.
+  qp_solver: piqp
+  piqp_max_iter: 40
+  piqp_eps_abs: 1.0e-4
+  piqp_eps_rel: 1.0e-3
+  piqp_eps_gap: 1.0e-3
+  piqp_preconditioner_iter: 2
   osqp_max_iter: 1000              # the time budget is the real cap; 150 left FSG corners unsolved
   # Measured on QPs dumped from closed-loop laps (ideal plant): the OSQP defaults (rho 0.1,
   # eps 1e-4) needed 100-600 ADMM iterations; rho 0.01, eps 1e-3 with scaled termination and a

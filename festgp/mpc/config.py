@@ -49,13 +49,14 @@ class Cost:
     steer_rate_weight: float = 20.0
     steer_rate_speed_scaled: bool = False
     lateral_velocity_weight: float = 0.0
+    progress_speed_weight: float = 0.0
     slack_l1: float = 200.0
     slack_l2: float = 200.0
 
 
 @dataclass(frozen=True)
 class Constraints:
-    """Bounds; the track, lateral and friction limits are soft (slacks), power and inputs hard."""
+    """Bounds; the track, lateral, friction and power limits are soft (slacks), inputs hard."""
 
     accel_min_mps2: float = -10.0
     accel_max_mps2: float = 6.0
@@ -79,10 +80,23 @@ class Reference:
 
 @dataclass(frozen=True)
 class Solver:
-    """SQP-RTI with OSQP: iterations per control step, QP caps, time budget, fallbacks."""
+    """SQP-RTI: iterations per control step, the QP solver and its caps, time budget, fallbacks.
+
+    ``qp_solver``: ``piqp`` (proximal interior point, Schwan, Jiang, Kuhn and Jones, "PIQP: a
+    proximal interior-point quadratic programming solver", CDC 2023; 10-20 iterations whatever
+    the active set, so the tail is short) or ``osqp`` (ADMM, warm-started; fast while few
+    bounds are active, hundreds of iterations once the slack and |v_y| rows are). Measured on
+    the QPs of an FSG lap: ``make bench`` (bench/results/bench.json, ``mpc.qp_solvers``).
+    """
 
     sqp_iterations: int = 1
     first_iterations: int = 8
+    qp_solver: str = "piqp"
+    piqp_max_iter: int = 40
+    piqp_eps_abs: float = 1e-4
+    piqp_eps_rel: float = 1e-3
+    piqp_eps_gap: float = 1e-3  # duality gap, absolute and relative
+    piqp_preconditioner_iter: int = 2
     osqp_max_iter: int = 1000
     osqp_eps_abs: float = 1e-3
     osqp_eps_rel: float = 1e-3
@@ -94,6 +108,7 @@ class Solver:
     time_budget_ms: float = 25.0
     first_time_budget_ms: float = 1000.0  # the first solve of a run, at rest before the start
     max_shift_fallbacks: int = 5
+    max_plan_slack: float = 5.0  # a plan with a larger slack (or out of range) is started over
     brake_decel_mps2: float = 4.0
 
 
@@ -171,6 +186,7 @@ CHOICES = {
     "cost.kind": ("tracking", "contouring"),
     "constraints.lateral_limit": ("vy", "slip"),
     "delay.mode": ("predict", "nth-command", "none"),
+    "solver.qp_solver": ("piqp", "osqp"),
 }
 
 
@@ -197,8 +213,14 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "reference.speed_caution": 0 < cfg.reference.speed_caution <= 1.2,
         "solver.sqp_iterations": s.sqp_iterations >= 1 and s.first_iterations >= 1,
         "solver.osqp_max_iter": s.osqp_max_iter >= 1,
+        "solver.piqp_max_iter": s.piqp_max_iter >= 1,
+        "solver.piqp_eps_abs": s.piqp_eps_abs > 0,
+        "solver.piqp_eps_rel": s.piqp_eps_rel >= 0,
+        "solver.piqp_eps_gap": s.piqp_eps_gap > 0,
+        "solver.piqp_preconditioner_iter": s.piqp_preconditioner_iter >= 0,
         "solver.step_regularization": s.step_regularization >= 0,
         "solver.time_budget_ms": s.time_budget_ms > 0,
+        "solver.max_plan_slack": s.max_plan_slack > 0,
         "delay.actuation_s": d.actuation_s >= 0,
         "delay.command_index": 0 <= d.command_index < h.steps,
         "delay.prediction_dt_s": d.prediction_dt_s > 0,

@@ -8,9 +8,10 @@ One step:
      is (the thesis's work-around then applies the plan's command ``command_index``).
   3. Progress s of that state on the track (continuous over laps); the previous plan shifted by
      one stage is the linearisation point (first step: the centre line at the current speed,
-     solved with ``first_iterations`` SQP iterations).
+     solved with ``first_iterations`` SQP iterations). A previous plan that left the model's
+     range (:meth:`MPCController._plan_sane`) is dropped for the centre line (``plan_reset``).
   4. Path parameters at the plan's s (known track, or only ``mapping.horizon_m`` ahead).
-  5. Solve (RTI/OSQP, or IPOPT for the reference controller).
+  5. Solve (RTI on PIQP or OSQP, or IPOPT for the reference controller).
   6. On failure (QP failed, infeasible, over its time budget, non-finite): the shifted previous
      plan's first command, at most ``solver.max_shift_fallbacks`` times in a row; after that, or
      without a plan, controlled braking in lane (``brake_decel_mps2``, pure-pursuit steering on
@@ -163,8 +164,7 @@ class MPCController:
             np.asarray(jax_out[0])
             if self.propagate is not None:
                 np.asarray(self.propagate(z, w, self.model_params)[0])
-        x = np.zeros(7)
-        self.predictor.predict(x, 0.0, 0.0, 0.0, self.buffer)
+        self.predictor.warm_up()
 
     # ------------------------------------------------------------------ helpers
     def _project(self, xy) -> float:
@@ -206,6 +206,14 @@ class MPCController:
         last[IS] += dt * w[-1, IVS]
         ws = np.vstack([w[1:], w[-1:]])
         return zs, ws
+
+    def _plan_sane(self) -> bool:
+        """The previous plan stays inside the model's range: |v_y| <= 3 x the lateral limit,
+        0 <= v_x <= 1.2 v_max, slacks <= ``solver.max_plan_slack``."""
+        z, w, c = self.plan_z, self.plan_w, self.config
+        vy_ok = np.max(np.abs(z[:, IVY])) <= 3.0 * c.constraints.lateral_max
+        vx_ok = np.min(z[:, IVX]) >= -0.5 and np.max(z[:, IVX]) <= 1.2 * self.ocp.v_max_mps
+        return bool(vy_ok and vx_ok and np.max(w[:, 3:]) <= c.solver.max_plan_slack)
 
     def _v_target(self, s_abs) -> np.ndarray:
         if self.config.mapping.enabled:
@@ -285,6 +293,14 @@ class MPCController:
             )
             x0[IDELTA] = est.delta_cmd_rad
         s0 = self._project(x0[:2])
+        if self.plan_z is not None and not self._plan_sane():
+            # A plan that diverged (its tail beyond the model's range, e.g. v_y of 12 m/s after
+            # braking into the kinematic blend) linearises the next QP into nonsense: the launch
+            # QPs on FSG then stayed infeasible for several steps. Start over from the centre line.
+            self.events["plan_reset"] += 1
+            self.plan_z = self.plan_w = None
+            if hasattr(self.solver, "reset"):
+                self.solver.reset()
         first = self.plan_z is None
         if first:
             zbar, wbar = self._initial_guess(x0, s0)
@@ -314,8 +330,11 @@ class MPCController:
         scfg = self.config.solver
         kwargs = {}
         if self.solver_kind == "rti":
-            kwargs = {"iterations": scfg.first_iterations if first else scfg.sqp_iterations}
-            if first:
+            # The run's first solve (at rest, before the start) may iterate; a plan started over
+            # while driving (reset or after braking) gets the normal real-time iteration.
+            start = first and self.s_abs is None
+            kwargs = {"iterations": scfg.first_iterations if start else scfg.sqp_iterations}
+            if start:
                 kwargs["budget_ms"] = scfg.first_time_budget_ms
         res: RTIResult = self.solver.solve(
             zbar - shift, wbar, pstage, z0 - shift, self.a_prev, self.model_params, **kwargs

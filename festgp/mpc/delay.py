@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from festgp.mpc.learned import augmented
+from festgp.mpc.learned import LearnedParams, augmented, vehicle_of
 from festgp.physics.dynamic import IDELTA, dynamic_bicycle
 from festgp.physics.integrators import rk4_step
 
@@ -50,30 +50,70 @@ class CommandBuffer:
         return np.where(i >= 0, self.a[j], 0.0), np.where(i >= 0, self.delta[j], self.delta0)
 
 
+_CACHE: dict = {}
+
+
+def _compile(vehicle, learned: bool, dt: float):
+    """Jitted ``run(x0, deltas, accels, active, gp)``: RK4 steps of ``dt`` (masked by ``active``)
+    with the wheel angles ``deltas`` and the accelerations sent."""
+    model = augmented(dynamic_bicycle)
+
+    def run(x0, deltas, accels, active, gp):
+        p = LearnedParams(vehicle, gp) if learned else vehicle
+        x0 = x0.at[IDELTA].set(deltas[0])
+
+        def body(x, inp):
+            d0, d1, a, on = inp
+            u = jnp.stack([a, (d1 - d0) / dt])
+            xn = rk4_step(model, x, u, p, dt)
+            xn = xn.at[IDELTA].set(d1)
+            return jnp.where(on, xn, x), None
+
+        x, _ = jax.lax.scan(body, x0, (deltas[:-1], deltas[1:], accels, active))
+        return x
+
+    return jax.jit(run)
+
+
 class DelayPredictor:
-    """Jitted forward prediction over at most ``max_horizon_s`` in steps of ``dt_s`` (RK4)."""
+    """Jitted forward prediction over at most ``max_horizon_s`` in steps of ``dt_s`` (RK4).
+
+    The scan runs over the needed steps rounded up to a multiple of ``BUCKET`` (one compiled
+    length per bucket, all compiled by :meth:`warm_up`), not always over the longest horizon: a
+    0.25 s prediction is 32 RK4 steps instead of 80. The vehicle parameters are compiled in as
+    constants; only a GP (LearnedParams) is an argument, so :attr:`params` may be set to an
+    adapted GP on the same vehicle without recompiling.
+    """
+
+    BUCKET = 16
 
     def __init__(self, params, dt_s: float = 0.01, max_horizon_s: float = 0.8):
         """``params``: VehicleParams, or LearnedParams to predict with physics + GP mean."""
         self.params = params
-        model = augmented(dynamic_bicycle)
+        self._vehicle = vehicle_of(params)
+        self._learned = isinstance(params, LearnedParams)
         self.dt = float(dt_s)
-        self.m = math.ceil(max_horizon_s / dt_s)
+        self.m = self.BUCKET * math.ceil(math.ceil(max_horizon_s / dt_s) / self.BUCKET)
+        key = (id(self._vehicle), self._learned, self.dt)
+        if key not in _CACHE:  # the vehicle is kept in the entry, so its id stays unique
+            _CACHE[key] = (_compile(self._vehicle, self._learned, self.dt), self._vehicle)
+        self._run = _CACHE[key][0]
+        self._warm = False
 
-        def run(x0, deltas, accels, active, p):
-            x0 = x0.at[IDELTA].set(deltas[0])
+    def _gp(self):
+        if vehicle_of(self.params) is not self._vehicle:
+            raise ValueError("DelayPredictor: other vehicle parameters than it was built for")
+        return self.params.gp if self._learned else None
 
-            def body(x, inp):
-                d0, d1, a, on = inp
-                u = jnp.stack([a, (d1 - d0) / self.dt])
-                xn = rk4_step(model, x, u, p, self.dt)
-                xn = xn.at[IDELTA].set(d1)
-                return jnp.where(on, xn, x), None
-
-            x, _ = jax.lax.scan(body, x0, (deltas[:-1], deltas[1:], accels, active))
-            return x
-
-        self._run = jax.jit(run)
+    def warm_up(self) -> None:
+        """Compile every scan length now (not in a control step)."""
+        if self._warm:
+            return
+        self._warm = True
+        x = np.zeros(7)
+        for m in range(self.BUCKET, self.m + 1, self.BUCKET):
+            z = np.zeros(m)
+            np.asarray(self._run(x, np.zeros(m + 1), z, z > 0, self._gp()))
 
     def predict(
         self, x_pose, pose_time_s: float, time_s: float, actuation_s: float, buffer: CommandBuffer
@@ -85,9 +125,10 @@ class DelayPredictor:
         """
         horizon = max(time_s + actuation_s - pose_time_s, 0.0)
         steps = min(round(horizon / self.dt), self.m)
-        tau = pose_time_s + self.dt * np.arange(self.m + 1)
+        m = max(self.BUCKET * math.ceil(steps / self.BUCKET), self.BUCKET)
+        tau = pose_time_s + self.dt * np.arange(m + 1)
         a_sent, _ = buffer.at(np.minimum(tau[:-1], time_s))
         _, d_wheel = buffer.at(tau - actuation_s)
-        active = np.arange(self.m) < steps
-        x = self._run(np.asarray(x_pose, dtype=float), d_wheel, a_sent, active, self.params)
+        active = np.arange(m) < steps
+        x = self._run(np.asarray(x_pose, dtype=float), d_wheel, a_sent, active, self._gp())
         return np.array(x), steps * self.dt

@@ -1,4 +1,4 @@
-"""The optimal control problem, written once for every solver (SQP-RTI/OSQP and CasADi/IPOPT).
+"""The optimal control problem, written once for every solver (SQP-RTI and CasADi/IPOPT).
 
 Stage k = 0..N-1 maps (z_k, w_k) to z_{k+1} by RK4 on the vehicle model (thesis 5.2.3: inputs
 acceleration and steering rate, the steering angle a state) and scores (z_{k+1}, w_k) against the
@@ -9,7 +9,7 @@ so the IPOPT reference builds its NLP from the very same code.
 vector     entries                                                                  unit
 =========  =======================================================================  ==========
 z (8)      X, Y, psi, v_x, v_y, r, delta (the dynamic bicycle state), s (progress)  SI
-w (7)      a, ddelta, v_s (progress speed), slacks: track, lateral, friction, stop  SI
+w (7)      a, ddelta, v_s (progress speed), slacks: track, lateral, friction+power, stop
 p (12)     x_r, y_r, psi_r, kappa_r, s_r (path point and its arc length), width     m, rad,
            left, width right, v_target, s_end (where the known path ends), the     1/m, m/s
            uncertainty tightening: extra track margin, lateral-limit reduction,
@@ -26,10 +26,11 @@ Cost: 0.5 |R|^2 + linear terms with residuals R = [sqrt(q_c) e_c, sqrt(q_l) e_l,
 sqrt(q_v)(v_x - v_target), sqrt(r_a) a, sqrt(r_dd) ddelta (x v_x if speed-scaled),
 sqrt(q_vy) v_y, sqrt(rho_2) slacks] and linear part rho_1 sum(slacks) - q_p dt v_s.
 Constraints h(z_{k+1}, w_k, p) <= 0 or >= 0 (bounds constant across stages): track edges and the
-lateral limit (|v_y| or |alpha_r|) and the friction ellipse per axle, all soft; the power limit
-(hard); "can stop before the known path ends" v_x^2 / (2 b) <= s_end - (s + e_l) and v_x <= v_max
-(soft). Inputs and the steering angle are hard boxes; the acceleration rate is a linear
-constraint between stages.
+lateral limit (|v_y| or |alpha_r|), the friction ellipse per axle and the power limit, all soft
+(power shares the friction slack: as a hard row its linearisation made launch QPs infeasible
+when the plan braked and steered hard at the horizon's end); "can stop before the known path
+ends" v_x^2 / (2 b) <= s_end - (s + e_l) and v_x <= v_max (soft). Inputs and the steering
+angle are hard boxes; the acceleration rate is a linear constraint between stages.
 """
 
 from __future__ import annotations
@@ -150,6 +151,7 @@ class OCP:
                 np.sqrt(cw.accel_weight) * w[IA],
                 np.sqrt(cw.steer_rate_weight) * dd,
                 np.sqrt(cw.lateral_velocity_weight) * z[IVY],
+                np.sqrt(cw.progress_speed_weight) * (w[IVS] - z[IVX]),
                 *(rho * w[ISIG_T + i] for i in range(NSLACK)),
             ]
         )
@@ -196,6 +198,7 @@ class OCP:
             fric.append((fy / peak) ** 2 + (fx_axle / (c.friction_long_ratio * peak)) ** 2)
         usage = (c.friction_usage * p[PFRIC]) ** 2
         power = fx * z[IVX] / params.limits.max_power_w - 1.0 if c.power_limit else 0.0 * fx - 1.0
+        power = power - w[ISIG_F]
         b = c.stop_decel_mps2
         stop = z[IVX] ** 2 / (2.0 * b) - (p[PSEND] - (z[IS] + e_l))
         return ops.stack(

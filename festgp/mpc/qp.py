@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
+from festgp.mpc.learned import LearnedParams, vehicle_of
 from festgp.mpc.problem import IA, IDELTA, IS, IVS, NH, NV, NW, NZ, OCP
 
 NB = NZ + NW  # stage block (z_{k+1}, w_k)
@@ -212,12 +213,17 @@ def stage_linearization(ocp: OCP, params):
     return jax.vmap(per_stage)
 
 
-def make_assembler(ocp: OCP, structure: QPStructure):
-    """Jitted ``assemble(z_bar, w_bar, P, x0, a_prev, params) -> (Px, q, Ax, l, u, info)``.
+def make_assembler(ocp: OCP, structure: QPStructure, params):
+    """``assemble(z_bar, w_bar, P, x0, a_prev, params) -> (Px, q, Ax, l, u, info)``, jitted.
 
     ``P`` holds the stage parameters p_1..p_N (N, NP). ``info`` has the stage cost and the
-    linearisation's dynamics defect (for convergence checks).
+    linearisation's dynamics defect (for convergence checks). The vehicle parameters of
+    ``params`` are compiled in as constants (passing their 28 leaves on every call cost 0.27 ms
+    of 1.09 ms); only a GP (LearnedParams) is an argument, so an adapted GP of the same size runs
+    without recompiling. Other vehicle parameters than the built ones raise ``ValueError``.
     """
+    vehicle = vehicle_of(params)
+    learned = isinstance(params, LearnedParams)
     n = ocp.n
     pat = structure.stage
     reg = max(ocp.config.solver.step_regularization, HESS_REG)
@@ -227,7 +233,8 @@ def make_assembler(ocp: OCP, structure: QPStructure):
     jerk, dmax = ocp.jerk_step_mps2, ocp.steer_max_rad
     p_perm, a_perm = jnp.asarray(structure.p_perm), jnp.asarray(structure.a_perm)
 
-    def assemble(zbar, wbar, pstage, x0, a_prev, params):
+    def assemble_gp(zbar, wbar, pstage, x0, a_prev, gp):
+        params = LearnedParams(vehicle, gp) if learned else vehicle
         lin = stage_linearization(ocp, params)
         f, a, b, r, h, jr, jh, glin = lin(zbar[:-1], wbar, zbar[1:], pstage)
         hess = jnp.einsum("kri,krj->kij", jr, jr) + reg * jnp.eye(NB)
@@ -275,4 +282,15 @@ def make_assembler(ocp: OCP, structure: QPStructure):
         info = {"cost": cost, "defect": jnp.max(jnp.abs(defect)), "h": h}
         return px, q, ax, lo, hi, info
 
-    return jax.jit(assemble)
+    jitted = jax.jit(assemble_gp)
+
+    def assemble(zbar, wbar, pstage, x0, a_prev, params):
+        if vehicle_of(params) is not vehicle:
+            raise ValueError(
+                "this QP assembler was compiled for other vehicle parameters; build a new "
+                "RTISolver for these"
+            )
+        return jitted(zbar, wbar, pstage, x0, a_prev, params.gp if learned else None)
+
+    assemble._cache_size = jitted._cache_size
+    return assemble

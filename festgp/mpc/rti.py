@@ -2,11 +2,12 @@
 real-time iteration scheme for nonlinear optimization in optimal feedback control", SICON 2005).
 
 Each control step linearises the problem of :mod:`festgp.mpc.problem` along the shifted previous
-solution (one jitted, stage-vmapped call: :mod:`festgp.mpc.qp`), gives OSQP the new numbers of a
-QP whose sparsity never changes, warm-started with the previous primal and dual solution, and
-takes the full step. ``iterations > 1`` repeats this (SQP), which converges to the NLP's solution
-(tested against IPOPT). A QP stopped by the iteration cap is still used when its primal residual
-is small (the last ADMM iterate is feasible to that tolerance); anything else is reported as a
+solution (one jitted, stage-vmapped call: :mod:`festgp.mpc.qp`), gives the QP solver
+(:mod:`festgp.mpc.qp_backends`: PIQP by default, or OSQP warm-started with the previous duals)
+the new numbers of a QP whose sparsity never changes, and takes the full step. ``iterations > 1``
+repeats this (SQP), which converges to the NLP's solution (tested against IPOPT). A QP stopped by
+the iteration cap is still used when its primal residual is small (the iterate is feasible to
+that tolerance); a QP that ends after the time budget, and anything else, is reported as a
 failure and left to the controller's fallbacks.
 """
 
@@ -19,18 +20,12 @@ from dataclasses import dataclass, field
 
 import jax
 import numpy as np
-import osqp
 
 from festgp.mpc.config import Delay, Mapping, Reference, Solver, Uncertainty
 from festgp.mpc.learned import LearnedParams
 from festgp.mpc.problem import OCP
 from festgp.mpc.qp import QPStructure, StagePatterns, make_assembler
-
-S = osqp.SolverStatus
-ACCEPTED = {S.OSQP_SOLVED: "solved", S.OSQP_SOLVED_INACCURATE: "solved inaccurate"}
-CAPPED = S.OSQP_MAX_ITER_REACHED
-TIMED_OUT = S.OSQP_TIME_LIMIT_REACHED
-
+from festgp.mpc.qp_backends import make_backend
 
 _CACHE: dict = {}
 
@@ -61,7 +56,7 @@ def _compiled(ocp: OCP, params, sparse: bool):
     if key not in _CACHE:
         stage = StagePatterns.detect(ocp, params) if sparse else StagePatterns.dense()
         structure = QPStructure.build(ocp.n, stage)
-        _CACHE[key] = (structure, make_assembler(ocp, structure), params)
+        _CACHE[key] = (structure, make_assembler(ocp, structure, params), params)
     structure, assemble, _ = _CACHE[key]
     return structure, assemble
 
@@ -84,30 +79,14 @@ class RTIResult:
 
 
 class RTISolver:
-    """SQP-RTI with a reused OSQP object (see the module docstring)."""
+    """SQP-RTI with a QP solver object set up once (see the module docstring)."""
 
     def __init__(self, ocp: OCP, params, *, sparse: bool = True):
         self.ocp = ocp
         self.structure, self.assemble = _compiled(ocp, params, sparse)
-        self._qp: osqp.OSQP | None = None
-        self._y: np.ndarray | None = None
         self._budget_s = ocp.config.solver.time_budget_ms * 1e-3
-
-    def _settings(self) -> dict:
-        s = self.ocp.config.solver
-        return {
-            "verbose": False,
-            "eps_abs": s.osqp_eps_abs,
-            "eps_rel": s.osqp_eps_rel,
-            "max_iter": s.osqp_max_iter,
-            "rho": s.osqp_rho,
-            "adaptive_rho_interval": s.osqp_adaptive_rho_interval,
-            "polishing": False,
-            "warm_starting": True,
-            "check_termination": 5,
-            "scaled_termination": s.osqp_scaled_termination,
-            "time_limit": self._budget_s,
-        }
+        self.qp = make_backend(self.structure, ocp.config.solver, self._budget_s)
+        self._y: np.ndarray | None = None
 
     def reset(self) -> None:
         """Forget the duals (a new run or a plan that was thrown away)."""
@@ -159,23 +138,24 @@ class RTISolver:
             if remaining <= 0.0:
                 status, ok = "time budget exceeded", False
                 break
-            res = self._qp_solve(px, q, ax, lo, hi, remaining)
-            qp_iters += int(res.info.iter)
-            prim = float(res.info.prim_res)
-            sv = S(res.info.status_val)
-            if sv in ACCEPTED:
-                status, ok = ACCEPTED[sv], True
-            elif sv == CAPPED and math.isfinite(prim) and prim <= max_res:
+            res = self.qp.solve(px, q, ax, lo, hi, remaining, self._y)
+            qp_iters += res.iterations
+            prim = res.prim_res
+            if res.status in ("solved", "solved inaccurate"):
+                status, ok = res.status, True
+            elif res.status == "capped" and math.isfinite(prim) and prim <= max_res:
                 status, ok = "iteration cap (iterate used)", True
-            elif sv == TIMED_OUT:
+            elif res.status == "time limit":
                 status, ok = "time budget exceeded", False
             else:
-                status, ok = res.info.status, False
+                status, ok = res.status, False
+            if ok and time.perf_counter() - t0 > budget_s:
+                status, ok = "time budget exceeded", False
             if ok and not np.all(np.isfinite(res.x)):
                 status, ok = "non-finite QP", False
             if not ok:
                 break
-            self._y = np.array(res.y)
+            self._y = None if res.y is None else np.array(res.y)
             dz, dw = self.structure.split(res.x)
             z, w = z + dz, w + dw
             w = np.clip(w, self.ocp.w_lower, self.ocp.w_upper)
@@ -196,24 +176,3 @@ class RTISolver:
             cost=cost,
             solve_ms=(time.perf_counter() - t0) * 1e3,
         )
-
-    def _qp_solve(self, px, q, ax, lo, hi, time_left_s: float):
-        st = self.structure
-        if self._qp is None:
-            self._qp = osqp.OSQP()
-            p_mat = st.p_pattern.copy()
-            p_mat.data = px
-            a_mat = st.a_pattern.copy()
-            a_mat.data = ax
-            self._qp.setup(p_mat, q, a_mat, lo, hi, **self._settings())
-        else:
-            # Adaptive rho would otherwise carry over between solves and run away (seen: 1e6),
-            # which makes capped iterates look converged: start every QP from the set rho.
-            self._qp.update_settings(rho=self.ocp.config.solver.osqp_rho)
-            self._qp.update(q=q, l=lo, u=hi, Px=px, Ax=ax)
-        self._qp.update_settings(time_limit=max(time_left_s, 1e-4))
-        if self._y is not None:
-            self._qp.warm_start(x=np.zeros(st.n_var), y=self._y)
-        else:
-            self._qp.warm_start(x=np.zeros(st.n_var), y=np.zeros(st.n_con))
-        return self._qp.solve(raise_error=False)

@@ -51,6 +51,50 @@ def record_solver_calls(controller: MPCController) -> list:
     return calls
 
 
+def record_qps(controller: MPCController) -> list:
+    """Wrap the controller's QP solver so that each QP's numbers, time and iterations are kept."""
+    qps = []
+    backend = controller.solver.qp
+    solve = backend.solve
+
+    def recorded(px, q, ax, lo, hi, time_left_s, y_warm):
+        t0 = time.perf_counter()
+        res = solve(px, q, ax, lo, hi, time_left_s, y_warm)
+        ms = (time.perf_counter() - t0) * 1e3
+        arrays = (np.array(v) for v in (px, q, ax, lo, hi))
+        qps.append({"qp": tuple(arrays), "ms": ms, "iterations": res.iterations})
+        return res
+
+    backend.solve = recorded
+    return qps
+
+
+def replay_qps(controller: MPCController, qps: list, qp_solver: str) -> dict:
+    """The recorded QPs, in order, through another QP backend (OSQP warm-started with the duals
+    of the previous QP, as in the loop): time and iteration distributions, status counts."""
+    import dataclasses
+    from collections import Counter
+
+    from festgp.mpc.qp_backends import make_backend
+
+    cfg = dataclasses.replace(controller.config.solver, qp_solver=qp_solver)
+    budget_s = cfg.time_budget_ms * 1e-3
+    backend = make_backend(controller.solver.structure, cfg, budget_s)
+    ms, iters, status, y = [], [], Counter(), None
+    for rec in qps:
+        t0 = time.perf_counter()
+        res = backend.solve(*rec["qp"], budget_s, y)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        iters.append(res.iterations)
+        status[res.status] += 1
+        y = res.y if res.status in ("solved", "solved inaccurate") else None
+    return {
+        "solve_ms": percentiles(ms, count=True),
+        "iterations": percentiles(iters),
+        "status": dict(status),
+    }
+
+
 def replay_with_ipopt(controller: MPCController, calls: list, progress=None) -> dict:
     """Solve the recorded problems to convergence with IPOPT (warm-started primal from the same
     guess, multipliers from its previous solve shifted): time distribution and the difference of

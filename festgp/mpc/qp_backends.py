@@ -1,0 +1,174 @@
+"""QP solvers behind the SQP-RTI step, on the fixed-sparsity QP of :mod:`festgp.mpc.qp`.
+
+Both are set up once and then only given new numbers (same sparsity every step):
+
+* :class:`PIQPBackend`: PIQP, a proximal interior-point method (Schwan, Jiang, Kuhn and Jones,
+  "PIQP: A Proximal Interior-Point Quadratic Programming Solver", IEEE CDC 2023). The x0 and
+  dynamics rows go in as equalities, the stage and jerk rows as two-sided inequalities, and the
+  input/slack boxes and the steering range as variable bounds. An interior-point method needs
+  about the same number of iterations whatever the active set (12-19 on an FSG lap), which
+  bounds the tail; it cannot be warm-started, and does not need to be.
+* :class:`OSQPBackend`: OSQP (ADMM), warm-started with the previous duals; cheap while few bounds
+  are active, up to its iteration cap once the slack and |v_y| rows are.
+
+``solve`` returns a :class:`QPOutcome`; its ``status`` is one of ``solved``, ``solved
+inaccurate``, ``capped`` (iteration limit: the iterate and its primal residual are returned),
+``time limit`` or the solver's own failure text.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from festgp.mpc.problem import IDELTA, NW, NZ
+
+
+@dataclass
+class QPOutcome:
+    x: np.ndarray
+    y: np.ndarray | None
+    status: str
+    iterations: int
+    prim_res: float
+
+
+class OSQPBackend:
+    """OSQP on the whole constraint matrix ``l <= A x <= u``, warm-started (module docstring)."""
+
+    name = "osqp"
+
+    def __init__(self, structure, solver_cfg, budget_s: float):
+        import osqp
+
+        self.st, self.cfg = structure, solver_cfg
+        self._S = osqp.SolverStatus
+        self._osqp = osqp
+        self._qp = None
+        self._settings = {
+            "verbose": False,
+            "eps_abs": solver_cfg.osqp_eps_abs,
+            "eps_rel": solver_cfg.osqp_eps_rel,
+            "max_iter": solver_cfg.osqp_max_iter,
+            "rho": solver_cfg.osqp_rho,
+            "adaptive_rho_interval": solver_cfg.osqp_adaptive_rho_interval,
+            "polishing": False,
+            "warm_starting": True,
+            "check_termination": 5,
+            "scaled_termination": solver_cfg.osqp_scaled_termination,
+            "time_limit": budget_s,
+        }
+
+    def solve(self, px, q, ax, lo, hi, time_left_s: float, y_warm) -> QPOutcome:
+        st = self.st
+        if self._qp is None:
+            self._qp = self._osqp.OSQP()
+            p_mat, a_mat = st.p_pattern.copy(), st.a_pattern.copy()
+            p_mat.data, a_mat.data = px, ax
+            self._qp.setup(p_mat, q, a_mat, lo, hi, **self._settings)
+        else:
+            # Adaptive rho would otherwise carry over between solves and run away (seen: 1e6),
+            # which makes capped iterates look converged: start every QP from the set rho.
+            self._qp.update_settings(rho=self.cfg.osqp_rho)
+            self._qp.update(q=q, l=lo, u=hi, Px=px, Ax=ax)
+        self._qp.update_settings(time_limit=max(time_left_s, 1e-4))
+        y0 = np.zeros(st.n_con) if y_warm is None else y_warm
+        self._qp.warm_start(x=np.zeros(st.n_var), y=y0)
+        res = self._qp.solve(raise_error=False)
+        sv, S = self._S(res.info.status_val), self._S
+        status = {
+            S.OSQP_SOLVED: "solved",
+            S.OSQP_SOLVED_INACCURATE: "solved inaccurate",
+            S.OSQP_MAX_ITER_REACHED: "capped",
+            S.OSQP_TIME_LIMIT_REACHED: "time limit",
+        }.get(sv, res.info.status)
+        return QPOutcome(res.x, res.y, status, int(res.info.iter), float(res.info.prim_res))
+
+
+class PIQPBackend:
+    """PIQP with equalities, inequalities and variable bounds separated (module docstring)."""
+
+    name = "piqp"
+
+    def __init__(self, structure, solver_cfg, budget_s: float):
+        import piqp
+
+        del budget_s  # PIQP has no time limit; the caller checks the elapsed time
+        self._piqp = piqp
+        self.cfg = solver_cfg
+        st = structure
+        self.st = st
+        rows = st.rows
+        n_eq = rows["dynamics"][1]
+        g0, g1 = rows["stage"][0], rows["jerk"][1]
+        if rows["x0"][0] != 0 or rows["dynamics"][0] != rows["x0"][1] or g0 != n_eq:
+            raise AssertionError("unexpected row layout of the QP")
+        # Index of every entry of the A_eq and G patterns in the data of the full A (CSC).
+        tagged = st.a_pattern.copy()
+        tagged.data = np.arange(tagged.nnz, dtype=float)
+        a_eq, g = tagged[:n_eq].tocsc(), tagged[g0:g1].tocsc()
+        a_eq.sort_indices()
+        g.sort_indices()
+        self._a_eq, self._g = a_eq, g
+        self._eq_idx, self._g_idx = a_eq.data.astype(np.int64), g.data.astype(np.int64)
+        self._p = st.p_pattern.copy()
+        self._rows_eq, self._rows_g = slice(0, n_eq), slice(g0, g1)
+        # Variable bounds: the w boxes (one row per w entry, in order) and delta_1..delta_N.
+        n, nzv = st.n, (st.n + 1) * NZ
+        b0, b1 = rows["box"]
+        s0, s1 = rows["steer"]
+        self._box_rows, self._box_vars = slice(b0, b1), nzv + np.arange(n * NW)
+        self._steer_rows = slice(s0, s1)
+        self._steer_vars = np.arange(1, n + 1) * NZ + IDELTA
+        self._solver = None
+
+    def _bounds(self, lo, hi):
+        xl = np.full(self.st.n_var, -np.inf)
+        xu = np.full(self.st.n_var, np.inf)
+        xl[self._box_vars], xu[self._box_vars] = lo[self._box_rows], hi[self._box_rows]
+        xl[self._steer_vars] = lo[self._steer_rows]
+        xu[self._steer_vars] = hi[self._steer_rows]
+        return xl, xu
+
+    def solve(self, px, q, ax, lo, hi, time_left_s: float, y_warm) -> QPOutcome:
+        del time_left_s, y_warm
+        p_mat, a_eq, g = self._p, self._a_eq, self._g
+        # PIQP takes writeable arrays only (the assembler's come read-only from JAX).
+        p_mat.data = np.array(px)
+        q = np.array(q)
+        a_eq.data = ax[self._eq_idx]
+        g.data = ax[self._g_idx]
+        b = np.array(lo[self._rows_eq])
+        hl, hu = np.array(lo[self._rows_g]), np.array(hi[self._rows_g])
+        xl, xu = self._bounds(lo, hi)
+        if self._solver is None:
+            s = self._piqp.SparseSolver()
+            c = self.cfg
+            s.settings.verbose = False
+            s.settings.eps_abs, s.settings.eps_rel = c.piqp_eps_abs, c.piqp_eps_rel
+            s.settings.eps_duality_gap_abs = c.piqp_eps_gap
+            s.settings.eps_duality_gap_rel = c.piqp_eps_gap
+            s.settings.max_iter = c.piqp_max_iter
+            s.settings.preconditioner_iter = c.piqp_preconditioner_iter
+            s.setup(p_mat, q, a_eq, b, g, hl, hu, xl, xu)
+            self._solver = s
+        else:
+            self._solver.update(P=p_mat, c=q, A=a_eq, b=b, G=g, h_l=hl, h_u=hu, x_l=xl, x_u=xu)
+        status = self._solver.solve()
+        res = self._solver.result
+        st = self._piqp.Status
+        text = {st.PIQP_SOLVED: "solved", st.PIQP_MAX_ITER_REACHED: "capped"}.get(status)
+        if text is None:
+            text = str(status).split(".")[-1].replace("PIQP_", "").replace("_", " ").lower()
+        return QPOutcome(
+            np.array(res.x), None, text, int(res.info.iter), float(res.info.primal_res)
+        )
+
+
+BACKENDS = {"piqp": PIQPBackend, "osqp": OSQPBackend}
+
+
+def make_backend(structure, solver_cfg, budget_s: float):
+    """The QP solver named by ``solver_cfg.qp_solver``."""
+    return BACKENDS[solver_cfg.qp_solver](structure, solver_cfg, budget_s)
