@@ -153,6 +153,7 @@ def bench_mpc(laps: int = 2) -> dict:
     qps = record_qps(mpc)
     s, _ = drive(track, mpc, plant, laps, qss)
     rti_ms = [c["ms"] for c in calls]
+    rti_total_ms = [c["total_ms"] for c in calls]
     ipopt = replay_with_ipopt(mpc, calls)
     qp_solvers = {
         mpc.config.solver.qp_solver: {
@@ -174,15 +175,19 @@ def bench_mpc(laps: int = 2) -> dict:
             "track_limit_violations": s["track_limit_violations"],
             "max_abs_lateral_error_m": s["max_abs_lateral_error_m"],
             "controller_step_ms": s["step_time_ms"],
+            "prepare_ms": s["prepare_time_ms"],
             "rti_solve_ms": percentiles(rti_ms),
+            "rti_solve_plus_prepare_ms": percentiles(rti_total_ms),
             "stats": s["controller_stats"],
             "aborted": s["aborted"],
         },
         "ipopt_same_problems": ipopt,
         "qp_solvers": qp_solvers,
     }
-    out["ipopt_over_rti_p99"] = ipopt["solve_ms"]["p99"] / out["mpc"]["rti_solve_ms"]["p99"]
-    rti_med = out["mpc"]["rti_solve_ms"]["median"]
+    # IPOPT against the whole RTI optimisation of a step (preparation + feedback solve)
+    rti = out["mpc"]["rti_solve_plus_prepare_ms"]
+    out["ipopt_over_rti_p99"] = ipopt["solve_ms"]["p99"] / rti["p99"]
+    rti_med = rti["median"]
     out["ipopt_over_rti_median"] = ipopt["solve_ms"]["median"] / rti_med
     for name, cls in BASELINES.items():
         b, _ = drive(track, cls(params), make_plant(track), laps, qss)
@@ -224,12 +229,16 @@ def _table(results: dict) -> str:
     if "mpc" in m:
         r, ip = m["mpc"], m["ipopt_same_problems"]["solve_ms"]
         for label, v in (
-            ("MPC controller step, FSG (RTI N=40)", r["controller_step_ms"]),
-            ("  RTI solve", r["rti_solve_ms"]),
+            ("MPC controller step, FSG (RTI N=40): estimate -> command", r["controller_step_ms"]),
+            ("  RTI solve (feedback phase: x0 into the QP, QP solve)", r["rti_solve_ms"]),
+            ("  RTI preparation after the command (linearise, assemble)", r["prepare_ms"]),
+            ("  RTI preparation + solve (the whole optimisation)", r["rti_solve_plus_prepare_ms"]),
             ("  IPOPT, same problems", ip),
         ):
             lines.append(f"{label:<60} {v['median']:>9.2f} ms {v['p99']:>9.2f} ms")
-        lines.append(f"{'  IPOPT / RTI at p99':<60} {m['ipopt_over_rti_p99']:>9.1f} x")
+        lines.append(
+            f"{'  IPOPT / (RTI preparation + solve) at p99':<60} {m['ipopt_over_rti_p99']:>9.1f} x"
+        )
         for name, q in m.get("qp_solvers", {}).items():
             label = f"  QP {name}, the same QPs ({q['iterations']['p99']:.0f} iterations at p99)"
             v = q["solve_ms"]

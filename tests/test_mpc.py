@@ -325,6 +325,26 @@ def test_a_diverged_plan_is_started_over(controller, track):
     assert c.step(_estimate(track, 1.1)).info["sqp_iterations"] == 1  # real-time, not the start
 
 
+def test_a_prepared_step_decides_as_an_unprepared_one(params, track):
+    """The RTI preparation (QP assembled before the estimate arrives) changes where the work is
+    done, not the decision: the same commands as without it, to the QP tolerance."""
+    runs = {}
+    for prepare in (True, False):
+        c = MPCController(params)
+        c.reset(track)
+        cmds = []
+        for i in range(6):
+            cmds.append(c.step(_estimate(track, 1.0 + 0.05 * i, v=6.0 + 0.2 * i)))
+            if prepare:
+                c.prepare()
+        runs[prepare] = (np.array([[k.accel_mps2, k.steer_rate_radps] for k in cmds]), c)
+    (with_prep, c_prep), (without, c_plain) = runs[True], runs[False]
+    assert c_prep.statistics()["events"]["prepared_steps"] == 5
+    assert "prepared_steps" not in c_plain.statistics()["events"]
+    np.testing.assert_allclose(with_prep, without, atol=2e-3)
+    assert np.ptp(with_prep[:, 0]) > 0.0  # the commands do change over the steps
+
+
 def test_nan_and_stale_estimates_are_rejected(controller, track):
     c = controller
     c.reset(track)
@@ -366,6 +386,8 @@ def test_mpc_completes_a_lap_on_the_realistic_plant(params, track, real_plant):
     events = s["controller_stats"]["events"]
     assert events.get("fallback_brake", 0) == 0
     assert s["lap_times_s"][0] < 30.0  # pure pursuit needs 42.5 s here (make demo)
+    # the runner let the MPC prepare every next step (timed apart from the step)
+    assert events["prepared_steps"] > 0.9 * events["steps"] and s["prepare_time_ms"]["median"] > 0
 
 
 def test_delay_compensation_reduces_tracking_error(params, track, real_plant):

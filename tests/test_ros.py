@@ -110,6 +110,10 @@ def test_sim_bridge_and_mpc_node_drive_a_lap_over_can(ctx):
             assert k < len(want), f"frame {row} is no decision of the MPC"
             k += 1
         assert np.ptp(want[:, 0]) > 5.0 and np.ptp(want[:, 1]) > 0.01  # a real, varied drive
+        # the RTI preparation ran after every drive tick's frame, and the ticks used it
+        events = node.loop.controller.statistics()["events"]
+        assert len(node.prepare_ms) > 100 and "prepare exception" not in node.loop.events
+        assert events.get("prepared_steps", 0) > 0.9 * len(drive)
         ex.shutdown()
     finally:
         node.destroy_node()

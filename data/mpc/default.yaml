@@ -33,6 +33,7 @@ reference: {speed_caution: 0.75}   # target speed: 0.75 x the QSS profile (track
 solver:
   sqp_iterations: 1
   first_iterations: 8
+  prepare: true                    # assemble the next QP after the command is out (RTI)
   # PIQP (interior point): 12-19 iterations on every QP of an FSG lap, active bounds or not;
   # OSQP needed up to its cap there (1000 ADMM iterations, 25 ms) in the launch and the corners.
   qp_solver: piqp

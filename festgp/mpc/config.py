@@ -91,6 +91,7 @@ class Solver:
 
     sqp_iterations: int = 1
     first_iterations: int = 8
+    prepare: bool = True  # RTI preparation phase after each command (MPCController.prepare)
     qp_solver: str = "piqp"
     piqp_max_iter: int = 40
     piqp_eps_abs: float = 1e-4

@@ -123,6 +123,7 @@ class MPCController:
     def _reset_state(self) -> None:
         self.plan_z: np.ndarray | None = None  # absolute frame: X, Y world, s unwrapped
         self.plan_w: np.ndarray | None = None
+        self._prepared: dict | None = None
         self.s_abs: float | None = None
         self.a_prev = 0.0
         self.fail_streak = 0
@@ -140,6 +141,7 @@ class MPCController:
         self.gp = gp
         self.model_params = LearnedParams(self.params, gp)
         self.predictor.params = self.model_params
+        self._prepared = None  # assembled with the previous GP
 
     def reset(self, track: Track) -> None:
         """Use ``track`` (its whole centre line, or only what is seen when mapping)."""
@@ -206,6 +208,66 @@ class MPCController:
         last[IS] += dt * w[-1, IVS]
         ws = np.vstack([w[1:], w[-1:]])
         return zs, ws
+
+    def _reset_plan(self) -> None:
+        """Drop a plan that diverged (its tail beyond the model's range, e.g. v_y of 12 m/s after
+        braking into the kinematic blend): it linearises the next QP into nonsense (the launch
+        QPs on FSG then stayed infeasible for several steps). The next solve starts from the
+        centre line."""
+        self.events["plan_reset"] += 1
+        self.plan_z = self.plan_w = None
+        if hasattr(self.solver, "reset"):
+            self.solver.reset()
+
+    def _stage_setup(self, zbar, wbar, origin_xy, s_origin: float):
+        """Path parameters of the plan's stages in the frame centred at ``origin_xy`` (progress
+        counted from ``s_origin``), that frame's shift, and the GP tightening (GP-MPC)."""
+        origin = np.array(origin_xy, dtype=float)
+        horizon = self.config.mapping.horizon_m if self.config.mapping.enabled else None
+        s_end = known_path_end(self.track, s_origin, horizon)
+        pstage = stage_parameters(
+            self.track,
+            zbar[1:, IS],
+            self._v_target(zbar[1:, IS]),
+            origin_xy=origin,
+            s_origin=s_origin,
+            s_end_abs=s_end,
+        )
+        shift = np.zeros(NZ)
+        shift[IX], shift[IY], shift[IS] = origin[0], origin[1], s_origin
+        gp_info = self._tighten(zbar - shift, wbar, pstage) if self.tighten else {}
+        return pstage, shift, gp_info
+
+    def prepare(self) -> None:
+        """RTI preparation phase (Diehl, Bock and Schloeder 2005, sec. 4): linearise and assemble
+        the next QP about the shifted plan now, after the command went out, so that the next
+        :meth:`step` only inserts the new initial state and solves the QP. Everything but the
+        x0 rows depends on the plan alone (the frame is centred on the plan's next state
+        instead of the new estimate). Does nothing without a plan, for IPOPT, with
+        ``solver.prepare: false``, or when the plan is to be started over."""
+        self._prepared = None
+        if (
+            self.solver_kind != "rti"
+            or not self.config.solver.prepare
+            or self.plan_z is None
+            or self.track is None
+            or not self._plan_sane()
+        ):
+            return
+        zbar, wbar = self._shifted()
+        if hasattr(self.solver, "shift_duals"):
+            self.solver.shift_duals()
+        pstage, shift, gp_info = self._stage_setup(zbar, wbar, zbar[0, :2], float(zbar[0, IS]))
+        qp = self.solver.prepare(zbar - shift, wbar, pstage, self.a_prev, self.model_params)
+        self._prepared = {
+            "plan": self.plan_z,
+            "zbar": zbar,
+            "wbar": wbar,
+            "pstage": pstage,
+            "shift": shift,
+            "gp_info": gp_info,
+            "qp": qp,
+        }
 
     def _plan_sane(self) -> bool:
         """The previous plan stays inside the model's range: |v_y| <= 3 x the lateral limit,
@@ -293,40 +355,27 @@ class MPCController:
             )
             x0[IDELTA] = est.delta_cmd_rad
         s0 = self._project(x0[:2])
-        if self.plan_z is not None and not self._plan_sane():
-            # A plan that diverged (its tail beyond the model's range, e.g. v_y of 12 m/s after
-            # braking into the kinematic blend) linearises the next QP into nonsense: the launch
-            # QPs on FSG then stayed infeasible for several steps. Start over from the centre line.
-            self.events["plan_reset"] += 1
-            self.plan_z = self.plan_w = None
-            if hasattr(self.solver, "reset"):
-                self.solver.reset()
+        prep, self._prepared = self._prepared, None
+        if prep is not None and prep["plan"] is not self.plan_z:
+            prep = None  # prepared for a plan that has been replaced since
+        if prep is None and self.plan_z is not None and not self._plan_sane():
+            self._reset_plan()
         first = self.plan_z is None
-        if first:
-            zbar, wbar = self._initial_guess(x0, s0)
-        else:
-            zbar, wbar = self._shifted()
+        if prep is not None:
+            zbar, wbar, pstage, shift = prep["zbar"], prep["wbar"], prep["pstage"], prep["shift"]
             x0[IPSI] += TWO_PI * round((zbar[0, IPSI] - x0[IPSI]) / TWO_PI)
-            if hasattr(self.solver, "shift_duals"):
-                self.solver.shift_duals()
+            gp_info = prep["gp_info"]
+            self.events["prepared_steps"] += 1
+        else:
+            if first:
+                zbar, wbar = self._initial_guess(x0, s0)
+            else:
+                zbar, wbar = self._shifted()
+                x0[IPSI] += TWO_PI * round((zbar[0, IPSI] - x0[IPSI]) / TWO_PI)
+                if hasattr(self.solver, "shift_duals"):
+                    self.solver.shift_duals()
+            pstage, shift, gp_info = self._stage_setup(zbar, wbar, x0[:2], s0)
         z0 = np.append(x0, s0)
-        origin = z0[:2].copy()
-        s_end = known_path_end(
-            self.track, s0, self.config.mapping.horizon_m if self.config.mapping.enabled else None
-        )
-        pstage = stage_parameters(
-            self.track,
-            zbar[1:, IS],
-            self._v_target(zbar[1:, IS]),
-            origin_xy=origin,
-            s_origin=s0,
-            s_end_abs=s_end,
-        )
-        shift = np.zeros(NZ)
-        shift[IX], shift[IY], shift[IS] = origin[0], origin[1], s0
-        gp_info = {}
-        if self.tighten:
-            gp_info = self._tighten(zbar - shift, wbar, pstage)
         scfg = self.config.solver
         kwargs = {}
         if self.solver_kind == "rti":
@@ -336,6 +385,8 @@ class MPCController:
             kwargs = {"iterations": scfg.first_iterations if start else scfg.sqp_iterations}
             if start:
                 kwargs["budget_ms"] = scfg.first_time_budget_ms
+            if prep is not None:
+                kwargs["prepared"] = prep["qp"]
         res: RTIResult = self.solver.solve(
             zbar - shift, wbar, pstage, z0 - shift, self.a_prev, self.model_params, **kwargs
         )

@@ -61,6 +61,16 @@ def _compiled(ocp: OCP, params, sparse: bool):
     return structure, assemble
 
 
+@dataclass(frozen=True)
+class PreparedQP:
+    """A QP assembled ahead of its initial state (:meth:`RTISolver.prepare`)."""
+
+    zbar: np.ndarray
+    wbar: np.ndarray
+    arrays: tuple  # (Px, q, Ax, l, u) with the x0 rows of l, u for x0 = z_bar_0
+    cost: float
+
+
 @dataclass
 class RTIResult:
     """Outcome of one control step's solve (z, w are the new linearisation point)."""
@@ -105,6 +115,15 @@ class RTISolver:
             y[a:b] = block.ravel()
         self._y = y
 
+    def prepare(self, zbar, wbar, pstage, a_prev: float, params) -> PreparedQP:
+        """The QP of the first SQP iteration about (z_bar, w_bar), before the initial state is
+        known (the RTI preparation phase): :meth:`solve` with ``prepared=`` then only sets the
+        x0 rows. The initial-state rows are the only ones that depend on x0 (:mod:`.qp`)."""
+        zbar, wbar = np.array(zbar, dtype=float), np.array(wbar, dtype=float)
+        pstage = np.asarray(pstage, dtype=float)
+        *arrays, info = self.assemble(zbar, wbar, pstage, zbar[0], a_prev, params)
+        return PreparedQP(zbar, wbar, tuple(np.array(v) for v in arrays), float(info["cost"]))
+
     def solve(
         self,
         zbar,
@@ -116,9 +135,12 @@ class RTISolver:
         iterations: int = 1,
         tol: float = 0.0,
         budget_ms: float | None = None,
+        prepared: PreparedQP | None = None,
     ) -> RTIResult:
         """``iterations`` SQP iterations from (z_bar, w_bar); stops early when the step in w is
-        below ``tol`` (inf-norm). ``budget_ms`` overrides the configured time budget."""
+        below ``tol`` (inf-norm). ``budget_ms`` overrides the configured time budget.
+        ``prepared`` (from :meth:`prepare` with the same z_bar, w_bar, stage parameters and
+        a_prev) replaces the first assembly."""
         t0 = time.perf_counter()
         budget_s = self._budget_s if budget_ms is None else budget_ms * 1e-3
         z, w = np.array(zbar, dtype=float), np.array(wbar, dtype=float)
@@ -127,10 +149,17 @@ class RTISolver:
         qp_iters, it, status, prim, step, cost = 0, 0, "not run", math.nan, math.nan, math.nan
         ok = False
         max_res = self.ocp.config.solver.max_residual
-        for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
-            *arrays, info = self.assemble(z, w, pstage, x0, a_prev, params)
-            px, q, ax, lo, hi = (np.asarray(v) for v in arrays)
-            cost = float(info["cost"])
+        for it in range(1, iterations + 1):
+            if it == 1 and prepared is not None:
+                px, q, ax, lo, hi = prepared.arrays
+                lo, hi = lo.copy(), hi.copy()
+                a, b = self.structure.rows["x0"]
+                lo[a:b] = hi[a:b] = x0 - z[0]
+                cost = prepared.cost
+            else:
+                *arrays, info = self.assemble(z, w, pstage, x0, a_prev, params)
+                px, q, ax, lo, hi = (np.asarray(v) for v in arrays)
+                cost = float(info["cost"])
             if not (np.all(np.isfinite(px)) and np.all(np.isfinite(ax)) and np.isfinite(q).all()):
                 status, ok = "non-finite linearisation", False
                 break

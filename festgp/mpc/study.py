@@ -31,23 +31,38 @@ def drive(track, controller, plant, laps: int, qss_lap_time_s: float, **kw) -> d
 
 
 def record_solver_calls(controller: MPCController) -> list:
-    """Wrap the controller's solver so that each call's inputs and timing are kept."""
+    """Wrap the controller's solver so that each call's inputs and timing are kept: ``ms`` the
+    solve, ``total_ms`` the solve plus the RTI preparation whose QP it used (the whole cost of
+    the step's optimisation, for comparisons with IPOPT)."""
     calls = []
     solve = controller.solver.solve
+    prepare = getattr(controller.solver, "prepare", None)
+    prep_ms = {}
 
     def recorded(zbar, wbar, pstage, x0, a_prev, params, **kw):
         res = solve(zbar, wbar, pstage, x0, a_prev, params, **kw)
+        extra = prep_ms.get(id(kw.get("prepared")), 0.0) if "prepared" in kw else 0.0
+        prep_ms.clear()
         calls.append(
             {
                 "args": (np.array(zbar), np.array(wbar), np.array(pstage), np.array(x0), a_prev),
                 "ms": res.solve_ms,
+                "total_ms": res.solve_ms + extra,
                 "ok": res.ok,
                 "w": np.array(res.w),
             }
         )
         return res
 
+    def timed_prepare(*args, **kw):
+        t0 = time.perf_counter()
+        out = prepare(*args, **kw)
+        prep_ms[id(out)] = (time.perf_counter() - t0) * 1e3
+        return out
+
     controller.solver.solve = recorded
+    if prepare is not None:
+        controller.solver.prepare = timed_prepare
     return calls
 
 

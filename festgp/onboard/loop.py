@@ -25,6 +25,7 @@ tick of a fault episode, so a caller logs one message per episode, not one per t
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -336,6 +337,21 @@ class ControlLoop:
             plan_xy=plan_xy,
             solve_ms=float(info.get("solve_ms", 0.0)),
         )
+
+    def prepare(self) -> float:
+        """After a drive tick's command is sent: let the controller prepare its next step (the
+        RTI preparation phase of the MPC, :meth:`festgp.mpc.controller.MPCController.prepare`).
+        Returns the milliseconds it took (0 when there is nothing to prepare)."""
+        prepare = getattr(self.controller, "prepare", None)
+        if prepare is None or not self.active or self._fault is not None:
+            return 0.0
+        t0 = time.perf_counter()
+        try:
+            prepare()
+        except Exception:  # the next tick then runs unprepared; never take the loop down
+            self.events["prepare exception"] += 1
+            return 0.0
+        return (time.perf_counter() - t0) * 1e3
 
     def statistics(self) -> dict:
         out = {"events": dict(sorted(self.events.items()))}

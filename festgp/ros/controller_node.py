@@ -89,6 +89,7 @@ class ControllerNode(LifecycleNode):
         # Timing of the last 100k ticks: compute time, and odometry arrival -> first CAN frame
         # sent after it (what the car waits for; includes the wait for the timer's phase).
         self.tick_ms: deque[float] = deque(maxlen=100_000)
+        self.prepare_ms: deque[float] = deque(maxlen=100_000)
         self.latency_ms: deque[float] = deque(maxlen=100_000)
         self.period_ms: deque[float] = deque(maxlen=100_000)
         self._odom_arrival: float | None = None
@@ -291,3 +292,6 @@ class ControllerNode(LifecycleNode):
             C.diagnostics_msg(stamp, "festgp controller", level, out.fault or "ok", values)
         )
         self.tick_ms.append((time.perf_counter() - t0) * 1e3)
+        if out.mode == "drive":
+            # RTI preparation of the next tick, after the command is out (not in tick_ms)
+            self.prepare_ms.append(self.loop.prepare())

@@ -2,10 +2,12 @@
 
 Each control period: deliver the measurements that have *arrived* by now to the estimator (and the
 bag, at their arrival time), ask the controller for a command (timed: compute time and deadline
-misses), integrate the steering rate into the commanded angle (clipped to the steering range),
-hold the command over the period while the plant integrates in 1 ms steps (one jitted scan),
-sample the sensors and update the metrics. Seeds make runs deterministic (sensor noise; the
-controller's compute time is measured, not simulated, so it does not change the run).
+misses), let it prepare the next step if it can (``prepare()``, the RTI preparation phase: timed
+apart, as on the car it runs after the command is sent), integrate the steering rate into the
+commanded angle (clipped to the steering range), hold the command over the period while the
+plant integrates in 1 ms steps (one jitted scan), sample the sensors and update the metrics.
+Seeds make runs deterministic (sensor noise; the controller's compute time is measured, not
+simulated, so it does not change the run).
 """
 
 from __future__ import annotations
@@ -72,7 +74,8 @@ def run_closed_loop(
     pending = []
     t = 0.0
     delta_cmd = 0.0
-    log = {k: [] for k in ("t", "body", "dr", "dc", "a", "e", "ms")}
+    log = {k: [] for k in ("t", "body", "dr", "dc", "a", "e", "ms", "prep_ms")}
+    prepare = getattr(controller, "prepare", None)
     infos = []
     deadline_misses = 0
     aborted = None
@@ -98,7 +101,16 @@ def run_closed_loop(
             ms = (time.perf_counter() - t0) * 1e3
             if gc_was:
                 gc.enable()
-        if ms > period * 1e3:
+        prep_ms = 0.0
+        if prepare is not None and est is not None:
+            # after the command is out: the RTI preparation of the next step (not in ``ms``)
+            gc.disable()
+            t0 = time.perf_counter()
+            prepare()
+            prep_ms = (time.perf_counter() - t0) * 1e3
+            if gc_was:
+                gc.enable()
+        if ms + prep_ms > period * 1e3:
             deadline_misses += 1
         a = float(cmd.accel_mps2)
         rate = float(cmd.steer_rate_radps)
@@ -129,6 +141,7 @@ def run_closed_loop(
         log["a"].append(a)
         log["e"].append(e)
         log["ms"].append(ms)
+        log["prep_ms"].append(prep_ms)
         if cmd.info:
             infos.append(cmd.info)
         if progress is not None:
@@ -151,6 +164,7 @@ def run_closed_loop(
             "controller": controller.name,
             "laps_requested": laps,
             "step_time_ms": percentiles(step_ms, nan_when_empty=True),
+            "prepare_time_ms": percentiles(np.asarray(log["prep_ms"]), nan_when_empty=True),
             "deadline_misses": deadline_misses,
             "control_rate_hz": controller.rate_hz,
             "qss_lap_time_s": qss_lap_time_s,
