@@ -49,7 +49,6 @@ class Cost:
     steer_rate_weight: float = 20.0
     steer_rate_speed_scaled: bool = False
     lateral_velocity_weight: float = 0.0
-    progress_speed_weight: float = 0.0
     slack_l1: float = 200.0
     slack_l2: float = 200.0
 

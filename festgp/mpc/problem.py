@@ -151,7 +151,6 @@ class OCP:
                 np.sqrt(cw.accel_weight) * w[IA],
                 np.sqrt(cw.steer_rate_weight) * dd,
                 np.sqrt(cw.lateral_velocity_weight) * z[IVY],
-                np.sqrt(cw.progress_speed_weight) * (w[IVS] - z[IVX]),
                 *(rho * w[ISIG_T + i] for i in range(NSLACK)),
             ]
         )
