@@ -255,8 +255,6 @@ class MPCController:
         ):
             return
         zbar, wbar = self._shifted()
-        if hasattr(self.solver, "shift_duals"):
-            self.solver.shift_duals()
         pstage, shift, gp_info = self._stage_setup(zbar, wbar, zbar[0, :2], float(zbar[0, IS]))
         qp = self.solver.prepare(zbar - shift, wbar, pstage, self.a_prev, self.model_params)
         self._prepared = {
@@ -363,17 +361,17 @@ class MPCController:
         first = self.plan_z is None
         if prep is not None:
             zbar, wbar, pstage, shift = prep["zbar"], prep["wbar"], prep["pstage"], prep["shift"]
-            x0[IPSI] += TWO_PI * round((zbar[0, IPSI] - x0[IPSI]) / TWO_PI)
             gp_info = prep["gp_info"]
             self.events["prepared_steps"] += 1
+        elif first:
+            zbar, wbar = self._initial_guess(x0, s0)
         else:
-            if first:
-                zbar, wbar = self._initial_guess(x0, s0)
-            else:
-                zbar, wbar = self._shifted()
-                x0[IPSI] += TWO_PI * round((zbar[0, IPSI] - x0[IPSI]) / TWO_PI)
-                if hasattr(self.solver, "shift_duals"):
-                    self.solver.shift_duals()
+            zbar, wbar = self._shifted()
+        if not first:
+            x0[IPSI] += TWO_PI * round((zbar[0, IPSI] - x0[IPSI]) / TWO_PI)
+            if hasattr(self.solver, "shift_duals"):  # once per shifted plan, prepared or not
+                self.solver.shift_duals()
+        if prep is None:
             pstage, shift, gp_info = self._stage_setup(zbar, wbar, x0[:2], s0)
         z0 = np.append(x0, s0)
         scfg = self.config.solver

@@ -65,8 +65,6 @@ def _compiled(ocp: OCP, params, sparse: bool):
 class PreparedQP:
     """A QP assembled ahead of its initial state (:meth:`RTISolver.prepare`)."""
 
-    zbar: np.ndarray
-    wbar: np.ndarray
     arrays: tuple  # (Px, q, Ax, l, u) with the x0 rows of l, u for x0 = z_bar_0
     cost: float
 
@@ -122,7 +120,7 @@ class RTISolver:
         zbar, wbar = np.array(zbar, dtype=float), np.array(wbar, dtype=float)
         pstage = np.asarray(pstage, dtype=float)
         *arrays, info = self.assemble(zbar, wbar, pstage, zbar[0], a_prev, params)
-        return PreparedQP(zbar, wbar, tuple(np.array(v) for v in arrays), float(info["cost"]))
+        return PreparedQP(tuple(np.array(v) for v in arrays), float(info["cost"]))
 
     def solve(
         self,

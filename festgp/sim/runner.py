@@ -17,6 +17,7 @@ import json
 import math
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,18 @@ class RunResult:
     e_lat: np.ndarray
     step_ms: np.ndarray
     info: list = field(default_factory=list)
+
+
+def _timed(fn, gc_was: bool):
+    """``fn()`` and its wall time in ms, with the garbage collector off meanwhile: its pauses
+    are not the controller's (issue 4 measurement)."""
+    gc.disable()
+    t0 = time.perf_counter()
+    out = fn()
+    ms = (time.perf_counter() - t0) * 1e3
+    if gc_was:
+        gc.enable()
+    return out, ms
 
 
 def run_closed_loop(
@@ -92,24 +105,12 @@ def run_closed_loop(
             if recorder is not None:
                 _record(recorder, m)
         est = estimator.estimate(t, delta_cmd)
-        if est is None:
-            cmd, ms = Command(0.0, 0.0), 0.0
-        else:
-            gc.disable()  # the collector's pauses are not the controller's (issue 4 measurement)
-            t0 = time.perf_counter()
-            cmd = controller.step(est)
-            ms = (time.perf_counter() - t0) * 1e3
-            if gc_was:
-                gc.enable()
-        prep_ms = 0.0
-        if prepare is not None and est is not None:
-            # after the command is out: the RTI preparation of the next step (not in ``ms``)
-            gc.disable()
-            t0 = time.perf_counter()
-            prepare()
-            prep_ms = (time.perf_counter() - t0) * 1e3
-            if gc_was:
-                gc.enable()
+        cmd, ms, prep_ms = Command(0.0, 0.0), 0.0, 0.0
+        if est is not None:
+            cmd, ms = _timed(partial(controller.step, est), gc_was)
+            if prepare is not None:
+                # after the command is out: the RTI preparation of the next step (not in ``ms``)
+                _, prep_ms = _timed(prepare, gc_was)
         if ms + prep_ms > period * 1e3:
             deadline_misses += 1
         a = float(cmd.accel_mps2)
