@@ -51,6 +51,15 @@ def test_small_ablation_end_to_end(tmp_path):
     phys = summary["table"]["mpc"]["prediction_rmse"]
     gp = summary["table"]["gp-mpc"]["prediction_rmse"]
     assert gp["vy_rmse_mps@1s"] < phys["vy_rmse_mps@1s"]
+    # against the simulator's true state (no sensor noise floor) the gain is larger
+    phys_t = summary["table"]["mpc"]["prediction_rmse_truth"]
+    gp_t = summary["table"]["gp-mpc"]["prediction_rmse_truth"]
+    assert gp_t["vy_rmse_mps@1s"] < 0.9 * phys_t["vy_rmse_mps@1s"]
+    assert (
+        gp_t["vy_rmse_mps@1s"] / phys_t["vy_rmse_mps@1s"]
+        < gp["vy_rmse_mps@1s"] / phys["vy_rmse_mps@1s"]
+    )
+    assert set(summary["comparison"]["gp-mpc"]) >= {"vy_rmse_change_1s", "vy_rmse_change_1s_truth"}
     assert (tmp_path / "table.md").read_text().count("|") > 20
     assert (tmp_path / "ablation.png").stat().st_size > 10_000
     assert (

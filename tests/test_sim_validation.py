@@ -108,6 +108,20 @@ def test_steering_rate_input_lags_the_held_command(ideal_bag, params, ideal_repo
     assert _pos(r, "dynamic", 1.0) > 3 * _pos(ideal_report, "dynamic", 1.0)
 
 
+def test_measured_steering_ramp_matches_a_continuous_rack(real_bag, params):
+    """fest18_real's rack moves continuously (actuator lag and rate limit): a ramp between the
+    measured angles predicts the yaw rate far better than holding each one over the grid period
+    (measured 1 s RMSE 0.040 vs 0.056 rad/s, v_y 0.030 vs 0.040 m/s)."""
+    kw = {"reference": "ground_truth", "horizons_s": (1.0,)}
+    hold, ramp = (
+        validate_bag(real_bag, params, steering=m, **kw).rmse["dynamic"][1.0]
+        for m in ("measured", "measured-ramp")
+    )
+    assert ramp["r_rmse_radps"] < 0.8 * hold["r_rmse_radps"]
+    assert ramp["vy_rmse_mps"] < 0.9 * hold["vy_rmse_mps"]
+    assert ramp["pos_rmse_m"] < hold["pos_rmse_m"]
+
+
 def test_real_plant_mismatch_is_caught(real_bag, params, ideal_report):
     r = validate_bag(real_bag, params, reference="ground_truth")
     for h in r.horizons_s:  # steering delay + calibration error: far above the ideal case

@@ -189,9 +189,16 @@ def tune(cfg, car, gp, out: Path, address, workers, progress) -> tuple[dict, dic
     return chosen, table
 
 
+RMSE_REFERENCES = {"slam": "prediction_rmse", "ground_truth": "prediction_rmse_truth"}
+"""Validation reference -> table key: what the car measures (SLAM, IMU: noisy, the v_y noise
+floor is about 0.06 m/s at 1 s) and the simulator's true state (the model error alone)."""
+
+
 def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
     """Multi-step prediction RMSE on one log per test track (physics MPC at caution 0.7, plant
-    fest18_real, seed 0), for the nominal physics, the fitted physics and fitted + GP."""
+    fest18_real, seed 0), for the nominal physics, the fitted physics and fitted + GP, against
+    both references of :data:`RMSE_REFERENCES`; the measured steering ramps between samples
+    (``steering="measured-ramp"``, as the rack moves and as the GP's training pairs do)."""
     from festgp.gp import load_gp
     from festgp.physics.params import load_car
     from festgp.sim.validation import validate_bag
@@ -202,15 +209,17 @@ def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
         folder = out / "model_rmse" / track
         r = drive(track=track, controller="mpc", caution=0.7, laps=2, plant="fest18_real",
                   seed=0, car=str(car), out=str(folder), record=True)  # fmt: skip
-        kw = dict(reference="slam", steering="measured", horizons_s=cfg.horizons_s)
-        fitted = validate_bag(r["bag"], load_car(car).params, gp=pred, **kw)
-        nominal = validate_bag(r["bag"], load_car().params, **kw)
-        fitted.to_json(folder / "validation.json")
-        rows[track] = {
-            "nominal": _rmse_dict(nominal.rmse["dynamic"]),
-            "fitted": _rmse_dict(fitted.rmse["dynamic"]),
-            "fitted+gp": _rmse_dict(fitted.rmse["dynamic+gp"]),
-        }
+        rows[track] = {}
+        for ref in RMSE_REFERENCES:
+            kw = dict(reference=ref, steering="measured-ramp", horizons_s=cfg.horizons_s)
+            fitted = validate_bag(r["bag"], load_car(car).params, gp=pred, **kw)
+            nominal = validate_bag(r["bag"], load_car().params, **kw)
+            fitted.to_json(folder / f"validation_{ref}.json")
+            rows[track][ref] = {
+                "nominal": _rmse_dict(nominal.rmse["dynamic"]),
+                "fitted": _rmse_dict(fitted.rmse["dynamic"]),
+                "fitted+gp": _rmse_dict(fitted.rmse["dynamic+gp"]),
+            }
     _say(progress, f"model RMSE: {json.dumps(rows)[:400]}")
     return rows
 
@@ -226,12 +235,13 @@ def _table(cfg, chosen, races: dict, rmse: dict) -> dict:
         runs = [r for k, r in races.items() if k.startswith(f"{ctrl}-c")]
         vals = [r.value for r in runs if r.ok]
         ratios = [_flying_ratio(v) for v in vals]
-        rm = {}
-        for h in (f"{h:g}" for h in cfg.horizons_s):
-            for metric in ("vy_rmse_mps", "r_rmse_radps", "pos_rmse_m"):
-                rm[f"{metric}@{h}s"] = float(
-                    np.mean([rmse[t][models[ctrl]][h][metric] for t in rmse])
-                )
+        rm = {key: {} for key in RMSE_REFERENCES.values()}
+        for ref, key in RMSE_REFERENCES.items():
+            for h in (f"{h:g}" for h in cfg.horizons_s):
+                for metric in ("vy_rmse_mps", "r_rmse_radps", "pos_rmse_m"):
+                    rm[key][f"{metric}@{h}s"] = float(
+                        np.mean([rmse[t][ref][models[ctrl]][h][metric] for t in rmse])
+                    )
         out[ctrl] = {
             "caution": chosen[ctrl],
             "runs": len(runs),
@@ -244,7 +254,7 @@ def _table(cfg, chosen, races: dict, rmse: dict) -> dict:
             if vals
             else None,
             "step_p99_ms": percentiles([v["step_time_ms"]["p99"] for v in vals]).get("median"),
-            "prediction_rmse": rm,
+            **rm,
         }
     return out
 
@@ -253,16 +263,18 @@ def _markdown(table: dict, horizons) -> str:
     h1 = "1" if 1.0 in horizons else f"{horizons[0]:g}"
     lines = [
         f"| controller | caution | median lap / QSS | cones | violations | aborted | max abs e m "
-        f"| step p99 ms | v_y RMSE {h1} s | r RMSE {h1} s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"| step p99 ms | v_y RMSE {h1} s | r RMSE {h1} s | v_y RMSE {h1} s vs truth "
+        f"| r RMSE {h1} s vs truth |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c, r in table.items():
-        rm = r["prediction_rmse"]
+        rm, rt = r["prediction_rmse"], r["prediction_rmse_truth"]
         lines.append(
             f"| {c} | {r['caution']:g} | {r['median_lap_ratio_to_qss']:.3f} | {r['cones']} | "
             f"{r['violations']} | {r['aborted']} | {r['max_abs_lateral_error_m']:.2f} | "
             f"{r['step_p99_ms']:.1f} | {rm[f'vy_rmse_mps@{h1}s']:.3f} | "
-            f"{rm[f'r_rmse_radps@{h1}s']:.3f} |"
+            f"{rm[f'r_rmse_radps@{h1}s']:.3f} | {rt[f'vy_rmse_mps@{h1}s']:.3f} | "
+            f"{rt[f'r_rmse_radps@{h1}s']:.3f} |"
         )
     return "\n".join(lines)
 
@@ -284,14 +296,20 @@ def _plot(table: dict, races: dict, out: Path) -> Path:
     axes[0].set_title("races on test tracks and plant variants (dots: runs, bar: median)")
     keys = list(next(iter(table.values()))["prediction_rmse"])
     hs = sorted({k.split("@")[1] for k in keys}, key=lambda s: float(s[:-1]))
-    for c in ctrls:
-        rm = table[c]["prediction_rmse"]
-        axes[1].plot([float(h[:-1]) for h in hs], [rm[f"vy_rmse_mps@{h}"] for h in hs], "o-",
-                     label=f"{c}: v_y (m/s)")  # fmt: skip
-        axes[1].plot([float(h[:-1]) for h in hs], [rm[f"r_rmse_radps@{h}"] for h in hs], "s--",
-                     label=f"{c}: r (rad/s)")  # fmt: skip
+    x_h = [float(h[:-1]) for h in hs]
+    for i, c in enumerate(ctrls):
+        color = f"C{i}"
+        for key, style, what in (
+            ("prediction_rmse", "-", "SLAM"),
+            ("prediction_rmse_truth", ":", "truth"),
+        ):
+            rm = table[c][key]
+            axes[1].plot(x_h, [rm[f"vy_rmse_mps@{h}"] for h in hs], "o" + style, color=color,
+                         label=f"{c}: v_y (m/s) vs {what}")  # fmt: skip
+            axes[1].plot(x_h, [rm[f"r_rmse_radps@{h}"] for h in hs], "s" + style, color=color,
+                         alpha=0.5, label=f"{c}: r (rad/s) vs {what}")  # fmt: skip
     axes[1].set_xlabel("prediction horizon (s)")
-    axes[1].set_ylabel("RMSE on test logs")
+    axes[1].set_ylabel("RMSE on test logs (vs SLAM/IMU: solid, vs true state: dotted)")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
     path = out / "ablation.png"
@@ -345,14 +363,15 @@ def run_ablation(
     for c in ("gp-mean-mpc", "gp-mpc"):
         if c in table and base:
             comparison[c] = {
-                "lap_time_change_vs_mpc": table[c]["median_lap_ratio_to_qss"] / base - 1.0,
-                "vy_rmse_change_1s": table[c]["prediction_rmse"].get("vy_rmse_mps@1s", np.nan)
-                / table["mpc"]["prediction_rmse"].get("vy_rmse_mps@1s", np.nan)
-                - 1.0,
-                "r_rmse_change_1s": table[c]["prediction_rmse"].get("r_rmse_radps@1s", np.nan)
-                / table["mpc"]["prediction_rmse"].get("r_rmse_radps@1s", np.nan)
-                - 1.0,
+                "lap_time_change_vs_mpc": table[c]["median_lap_ratio_to_qss"] / base - 1.0
             }
+            for key in RMSE_REFERENCES.values():
+                suffix = "" if key == "prediction_rmse" else "_truth"
+                for name, metric in (("vy", "vy_rmse_mps@1s"), ("r", "r_rmse_radps@1s")):
+                    comparison[c][f"{name}_rmse_change_1s{suffix}"] = (
+                        table[c][key].get(metric, np.nan) / table["mpc"][key].get(metric, np.nan)
+                        - 1.0
+                    )
     summary = {
         "config": cfg.source,
         "table": table,
