@@ -218,6 +218,36 @@ def test_power_limit_is_soft_with_the_friction_slack(ocp, params):
     assert float(ocp.constraints(z, w, p, params)[row]) <= ocp.h_upper[row]
 
 
+def test_outer_track_margin_covers_the_off_tracking_corner(ocp, params):
+    """In a corner of radius R the outer front corner (l ahead, h out) lies
+    sqrt((R + h)^2 + l^2) - (R + h) outside the CoG's circle: the outer (right in a left turn)
+    track row is tighter by that, within 2 mm for R >= 4 m; the inner row and straights are not."""
+    from festgp.mpc.problem import H_NAMES, PFRIC, PKAPPA, PWL, PWR
+
+    c = ocp.config.constraints
+    l, h = c.footprint_front_m, c.footprint_half_width_m
+    right, left = H_NAMES.index("track_right"), H_NAMES.index("track_left")
+    z, w = np.zeros(NZ), np.zeros(NW)
+    p = np.zeros(12)
+    p[PWL] = p[PWR] = 1.75
+    p[PFRIC] = 1.0
+
+    def rows(kappa):
+        p[PKAPPA] = kappa
+        hv = np.asarray(ocp.constraints(z, w, p, params))
+        return float(hv[right]), float(hv[left])
+
+    straight = rows(0.0)
+    for radius in (4.0, 5.35, 20.0):
+        exact = math.hypot(radius + h, l) - (radius + h)
+        r_row, l_row = rows(1.0 / radius)  # left turn: the right side is outside
+        assert straight[0] - r_row == pytest.approx(exact, abs=2e-3)
+        assert l_row == pytest.approx(straight[1])
+        r_row, l_row = rows(-1.0 / radius)  # mirrored
+        assert l_row - straight[1] == pytest.approx(exact, abs=2e-3)
+        assert r_row == pytest.approx(straight[0])
+
+
 def test_assembler_refuses_other_vehicle_parameters(ocp, params, track, solver):
     z, w, p = _guess(ocp, track)
     other = jax.tree_util.tree_map(lambda v: v * 1.01, params)

@@ -10,7 +10,7 @@ race:
   plants: [fest18_real, fest18_real_patch, fest18_real_bias]
   seeds: [0, 1]
   controllers: [mpc, gp-mean-mpc, gp-mpc]
-  cautions: [0.7, 0.75, 0.8, 0.85, 0.9]
+  cautions: [0.65, 0.7, 0.725, 0.75, 0.775, 0.8]   # 0.85 and 0.9 hit 5-44 cones for every controller
   tune_plant: fest18_real
   laps: 2
 horizons_s: [0.5, 1.0, 2.0]

@@ -20,8 +20,10 @@ constraints:
   accel_min_mps2: -10.0
   accel_max_mps2: 6.0
   jerk_max_mps3: 80.0
-  track_margin_m: 1.2              # half the car's width (0.6 m) plus 0.6 m to the cone line
+  track_margin_m: 1.2              # half the car's width (0.7 m) plus 0.5 m to the cone line
                                    # (1.0 hit cones on FSG with the biased, delayed plant)
+  footprint_front_m: 1.55          # off-tracking: the outer front corner in a corner of curvature
+  footprint_half_width_m: 0.7      # k runs about k l^2 / 2 wide (0.2 m in a 5 m hairpin)
   lateral_limit: vy
   lateral_max: 1.5                 # thesis 5.2.8: |v_y| <= 1.5 m/s
   friction_usage: 0.9

@@ -61,6 +61,12 @@ class Constraints:
     accel_max_mps2: float = 6.0
     jerk_max_mps3: float = 80.0
     track_margin_m: float = 1.2
+    # Off-tracking: in a corner of curvature kappa the outer front corner, footprint_front_m ahead
+    # of the CoG and footprint_half_width_m out, runs about kappa l^2 / 2 outside the CoG's
+    # circle; the outer track margin grows by that (OCP.off_tracking; 0: off). Defaults: the
+    # simulator's footprint (festgp.sim.metrics.Footprint: 2.9 x 1.4 m, 0.1 m ahead of the CoG).
+    footprint_front_m: float = 1.55
+    footprint_half_width_m: float = 0.7
     lateral_limit: str = "vy"  # "vy" (m/s) or "slip" (rear slip angle, rad)
     lateral_max: float = 1.5
     friction_usage: float = 0.9
@@ -208,6 +214,8 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "constraints.jerk_max_mps3": c.jerk_max_mps3 > 0,
         "constraints.lateral_max": c.lateral_max > 0,
         "constraints.friction_usage": 0 < c.friction_usage <= 1.5,
+        "constraints.footprint_front_m": c.footprint_front_m >= 0,
+        "constraints.footprint_half_width_m": c.footprint_half_width_m >= 0,
         "constraints.stop_decel_mps2": c.stop_decel_mps2 > 0,
         "constraints.speed_max_mps": c.speed_max_mps >= 0,
         "reference.speed_caution": 0 < cfg.reference.speed_caution <= 1.2,

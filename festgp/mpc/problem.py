@@ -25,7 +25,8 @@ RC cars", OCAM 2015, eqs. 9-10) against the path expanded to first order about s
 Cost: 0.5 |R|^2 + linear terms with residuals R = [sqrt(q_c) e_c, sqrt(q_l) e_l,
 sqrt(q_v)(v_x - v_target), sqrt(r_a) a, sqrt(r_dd) ddelta (x v_x if speed-scaled),
 sqrt(q_vy) v_y, sqrt(rho_2) slacks] and linear part rho_1 sum(slacks) - q_p dt v_s.
-Constraints h(z_{k+1}, w_k, p) <= 0 or >= 0 (bounds constant across stages): track edges and the
+Constraints h(z_{k+1}, w_k, p) <= 0 or >= 0 (bounds constant across stages): track edges (the
+outer one widened by the footprint's off-tracking in corners, :meth:`OCP.off_tracking`) and the
 lateral limit (|v_y| or |alpha_r|), the friction ellipse per axle and the power limit, all soft
 (power shares the friction slack: as a hard row its linearisation made launch QPs infeasible
 when the plan braked and steered hard at the horizon's end); "can stop before the known path
@@ -169,6 +170,22 @@ class OCP:
         return 0.5 * _sumsq(r, ops) + self.linear_cost(z, w, p, ops)
 
     # ------------------------------------------------------------------ constraints
+    def off_tracking(self, kappa, ops: Ops = JAX):
+        """Extra (right, left) track margin (m) for the outer front corner of the footprint in
+        a corner of path curvature ``kappa`` (1/m, left positive): a body point l ahead of the
+        CoG and h out lies sqrt((R + h)^2 + l^2) - (R + h) outside the CoG's circle of radius
+        R = 1 / kappa (vehicle off-tracking, e.g. Gillespie, "Fundamentals of Vehicle Dynamics",
+        1992, sec. 6), written as k l^2 / (sqrt((1 + k h)^2 + k^2 l^2) + 1 + k h) with k = |kappa|,
+        exact and finite on straights. A left turn widens the right margin."""
+        c = self.config.constraints
+        l2, h = c.footprint_front_m**2, c.footprint_half_width_m
+
+        def sweep(k):
+            a = 1.0 + k * h
+            return k * l2 / (ops.sqrt(a * a + k * k * l2) + a)
+
+        return sweep(ops.fmax(kappa, 0.0)), sweep(ops.fmax(-kappa, 0.0))
+
     def constraints(self, z, w, p, params: VehicleParams, ops: Ops = JAX):
         """h(z_{k+1}, w_k, p_{k+1}) in the order of ``H_NAMES``; bounds ``h_lower/h_upper``."""
         c = self.config.constraints
@@ -200,10 +217,11 @@ class OCP:
         power = power - w[ISIG_F]
         b = c.stop_decel_mps2
         stop = z[IVX] ** 2 / (2.0 * b) - (p[PSEND] - (z[IS] + e_l))
+        sweep_r, sweep_l = self.off_tracking(p[PKAPPA], ops)
         return ops.stack(
             [
-                e_c + w[ISIG_T] + (p[PWR] - c.track_margin_m - p[PMARGIN]),
-                e_c - w[ISIG_T] - (p[PWL] - c.track_margin_m - p[PMARGIN]),
+                e_c + w[ISIG_T] + (p[PWR] - c.track_margin_m - p[PMARGIN] - sweep_r),
+                e_c - w[ISIG_T] - (p[PWL] - c.track_margin_m - p[PMARGIN] - sweep_l),
                 lat + w[ISIG_L] + (c.lateral_max - p[PLATRED]),
                 lat - w[ISIG_L] - (c.lateral_max - p[PLATRED]),
                 fric[0] - w[ISIG_F] - usage,
