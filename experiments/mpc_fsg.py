@@ -2,7 +2,10 @@
 time, 100 ms SLAM latency, calibration bias, load transfer), 10 laps, for each delay handling:
 festgp's prediction vs the thesis's work-around (apply the 3rd or the 5th command of the plan).
 
-    .venv/bin/python experiments/mpc_fsg.py --out out/experiments/mpc_fsg [--laps 10]
+    .venv/bin/python experiments/mpc_fsg.py --out out/experiments/mpc_fsg [--laps 10] [--seeds 0 1]
+
+``--seeds``: the sensor-noise seeds of the plant; each variant runs once per seed (results keyed
+``"<variant> seed <k>"``), since one closed-loop run is a single sample of a chaotic process.
 
 Writes results.json and prints a table (lap times, ratio to the QSS limit, cones, track-limit
 violations, max |e|, step times, fallbacks).
@@ -34,15 +37,18 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("out/experiments/mpc_fsg"))
     ap.add_argument("--laps", type=int, default=10)
     ap.add_argument("--track", default=str(FSG))
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     args = ap.parse_args()
     track = load_track(args.track)
     results = {}
-    for name, options in VARIANTS.items():
+    runs = [(v, o, seed) for seed in args.seeds for v, o in VARIANTS.items()]
+    for variant, options, seed in runs:
+        name = variant if len(args.seeds) == 1 else f"{variant} seed {seed}"
         plant = make_plant(track)
         params = plant.car.params
         qss = qss_reference(track, params)
         ctrl = MPCController(params, **options)
-        s, res = drive(track, ctrl, plant, args.laps, qss)
+        s, res = drive(track, ctrl, plant, args.laps, qss, seed=seed)
         laps = s["lap_times_s"]
         flying = laps[1:] if len(laps) > 1 else laps
         results[name] = {
@@ -60,7 +66,7 @@ def main() -> None:
         }
         r = results[name]
         print(
-            f"{name:>12}: laps {len(laps)}/{args.laps}, flying mean "
+            f"{name:>19}: laps {len(laps)}/{args.laps}, flying mean "
             f"{r['mean_flying_ratio_to_qss'] or float('nan'):.3f} x QSS ({qss:.2f} s), cones "
             f"{r['cones_hit']}, violations {r['track_limit_violations']}, max|e| "
             f"{r['max_abs_lateral_error_m']:.2f} m, rms e {r['rms_lateral_error_m']:.2f} m, step "
