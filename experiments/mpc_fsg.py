@@ -6,6 +6,8 @@ festgp's prediction vs the thesis's work-around (apply the 3rd or the 5th comman
 
 ``--seeds``: the sensor-noise seeds of the plant; each variant runs once per seed (results keyed
 ``"<variant> seed <k>"``), since one closed-loop run is a single sample of a chaotic process.
+``--variants predict``: only some delay handlings. ``--mpc '{"constraints": {...}}'``: MPC
+options (JSON, as ``festgp.mpc.config`` keys) for every variant, e.g. an ablation of one term.
 
 Writes results.json and prints a table (lap times, ratio to the QSS limit, cones, track-limit
 violations, max |e|, step times, fallbacks).
@@ -38,16 +40,18 @@ def main() -> None:
     ap.add_argument("--laps", type=int, default=10)
     ap.add_argument("--track", default=str(FSG))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    ap.add_argument("--mpc", type=json.loads, default={}, help="MPC options as JSON")
     args = ap.parse_args()
     track = load_track(args.track)
     results = {}
-    runs = [(v, o, seed) for seed in args.seeds for v, o in VARIANTS.items()]
+    runs = [(v, VARIANTS[v], seed) for seed in args.seeds for v in args.variants]
     for variant, options, seed in runs:
         name = variant if len(args.seeds) == 1 else f"{variant} seed {seed}"
         plant = make_plant(track)
         params = plant.car.params
         qss = qss_reference(track, params)
-        ctrl = MPCController(params, **options)
+        ctrl = MPCController(params, **{**args.mpc, **options})
         s, res = drive(track, ctrl, plant, args.laps, qss, seed=seed)
         laps = s["lap_times_s"]
         flying = laps[1:] if len(laps) > 1 else laps

@@ -180,7 +180,9 @@ def tune(cfg, car, gp, out: Path, address, workers, progress) -> tuple[dict, dic
             runs = [res[j.key] for j in jobs if j.kwargs["controller"] == ctrl
                     and j.kwargs["caution"] == caution]  # fmt: skip
             ok = all(r.ok and _safe(r.value) for r in runs)
-            ratio = float(np.nanmean([_flying_ratio(r.value) for r in runs if r.ok] or [np.nan]))
+            ratios = [_flying_ratio(r.value) for r in runs if r.ok]
+            ratios = [x for x in ratios if np.isfinite(x)]  # runs without a flying lap: none
+            ratio = float(np.mean(ratios)) if ratios else float("nan")
             table[f"{ctrl}@{caution:g}"] = {"safe": ok, "flying_ratio": ratio}
             if ok and np.isfinite(ratio) and (best is None or ratio < best[1]):
                 best = (caution, ratio)
