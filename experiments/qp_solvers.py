@@ -241,6 +241,15 @@ def run_hpipm(st, qps, tol: float, mode: str = "speed") -> dict:
     return {"solve_ms": percentiles(ms[5:], count=True), "iterations": percentiles(iters), "x": xs}
 
 
+def _summary_line(name: str, r: dict) -> str:
+    t, it, d = r["solve_ms"], r["iterations"], r["abs_difference_to_reference"]
+    return (
+        f"{name:>38}: median {t['median']:.2f} ms, p99 {t['p99']:.2f} ms, iterations median "
+        f"{it['median']:.0f} p99 {it['p99']:.0f}, |x - x_ref| median {d['median']:.1e} "
+        f"p99 {d['p99']:.1e}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--laps", type=int, default=1)
@@ -273,14 +282,7 @@ def main() -> None:
         diff = [float(np.abs(a - b).max()) for a, b in zip(xs, ref, strict=True)]
         r["abs_difference_to_reference"] = percentiles(diff)
         results[name] = r
-        print(
-            f"{name:>38}: median {r['solve_ms']['median']:.2f} ms, "
-            f"p99 {r['solve_ms']['p99']:.2f} ms, "
-            f"iterations median {r['iterations']['median']:.0f} p99 {r['iterations']['p99']:.0f}, "
-            f"|x - x_ref| median {r['abs_difference_to_reference']['median']:.1e} "
-            f"p99 {r['abs_difference_to_reference']['p99']:.1e}",
-            flush=True,
-        )
+        print(_summary_line(name, r), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     print(f"written {args.out / 'results.json'}")
