@@ -24,9 +24,9 @@ Model inputs, from ``/control/command`` (zero-order hold over each grid period `
   same angles, linear between consecutive grid rows (the model starts each window from the
   measured angle and integrates ``ddelta = (delta_{k+1} - delta_k) rate_hz``). The car's rack
   moves continuously (actuator lag and rate limit), so the hold is about half a grid period
-  late on every steering ramp: on a fest18_real log it nearly doubled the fitted model's 1 s
-  yaw-rate RMSE against ground truth (0.068 vs 0.037 rad/s, tested). The GP's training pairs
-  ramp their steering the same way (:mod:`festgp.gp.data`).
+  late on every steering ramp: on a 12 s fest18_real log the hold gives a 1 s yaw-rate RMSE
+  against ground truth of 0.056 rad/s, the ramp 0.040 (tests/test_sim_validation.py). The GP's
+  training pairs ramp their steering the same way (:mod:`festgp.gp.data`).
 
 Neither input knows the steering actuator's dead time and lag or the steering calibration error
 of the real car (or of the ``fest18_real`` plant): that is exactly the mismatch this measures.
