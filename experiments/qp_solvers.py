@@ -16,6 +16,7 @@ Needs ``../shared`` (the FSG layout). Writes results.json.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -33,34 +34,12 @@ from festgp.track import load_track
 FSG = Path(__file__).resolve().parents[2] / "shared/data/tracks/fssim/FSG.yaml"
 
 
-def _piqp_parts(st, qp, perm=None):
-    """PIQP's (P, c, A, b, G, h_l, h_u, x_l, x_u) of a recorded QP, as PIQPBackend splits it;
-    ``perm`` reorders the variables (new index -> old)."""
-    px, q, ax, lo, hi = qp
-    rows, n, nzv = st.rows, st.n, (st.n + 1) * NZ
-    p_mat = st.p_pattern.copy()
-    p_mat.data = np.array(px)
-    a_mat = st.a_pattern.copy()
-    a_mat.data = np.array(ax)
-    a_mat = a_mat.tocsr()
-    n_eq, (g0, g1) = rows["dynamics"][1], (rows["stage"][0], rows["jerk"][1])
-    xl, xu = np.full(st.n_var, -np.inf), np.full(st.n_var, np.inf)
-    (b0, b1), (s0, s1) = rows["box"], rows["steer"]
-    box, steer = nzv + np.arange(n * NW), np.arange(1, n + 1) * NZ + IDELTA
-    xl[box], xu[box], xl[steer], xu[steer] = lo[b0:b1], hi[b0:b1], lo[s0:s1], hi[s0:s1]
-    a_eq, g, c = a_mat[:n_eq], a_mat[g0:g1], np.array(q)
-    if perm is not None:
-        full = (p_mat + sp.triu(p_mat, 1).T).tocsr()[perm][:, perm]
-        p_mat, a_eq, g, c, xl, xu = (
-            sp.triu(full),
-            a_eq[:, perm],
-            g[:, perm],
-            c[perm],
-            xl[perm],
-            xu[perm],
-        )
-    args = (p_mat.tocsc(), c, a_eq.tocsc(), np.array(lo[:n_eq]), g.tocsc())
-    return (*args, np.array(lo[g0:g1]), np.array(hi[g0:g1]), xl, xu)
+def _permuted(parts, perm):
+    """PIQP's problem parts with the variables reordered (``perm``: new index -> old)."""
+    p_mat, c, a_eq, b, g, hl, hu, xl, xu = parts
+    full = (p_mat + sp.triu(p_mat, 1).T).tocsr()[perm][:, perm]
+    return (sp.triu(full).tocsc(), c[perm], a_eq.tocsr()[:, perm].tocsc(), b,
+            g.tocsr()[:, perm].tocsc(), hl, hu, xl[perm], xu[perm])  # fmt: skip
 
 
 def _stage_order(n):
@@ -73,26 +52,28 @@ def _stage_order(n):
     return np.asarray(order)
 
 
-def run_piqp(st, qps, kkt: str, interleave: bool, eps: float = 1e-4) -> dict:
+def run_piqp(st, qps, solver_cfg, kkt: str, interleave: bool) -> dict:
+    """The QPs through PIQP split as the loop's backend splits them (``PIQPBackend.problem``,
+    settings from ``solver_cfg``), with the KKT backend ``kkt``."""
     import piqp
 
+    from festgp.mpc.qp_backends import PIQP_PARTS, PIQPBackend, configure_piqp
+
+    backend = PIQPBackend(st, solver_cfg, 0.0)
     perm = _stage_order(st.n) if interleave else None
     solver, ms, iters, xs = None, [], [], []
     for rec in qps:
-        parts = _piqp_parts(st, rec["qp"], perm)
+        parts = backend.problem(*rec["qp"])
+        if perm is not None:
+            parts = _permuted(parts, perm)
         t0 = time.perf_counter()
         if solver is None:
             solver = piqp.SparseSolver()
-            solver.settings.verbose = False
-            solver.settings.eps_abs, solver.settings.eps_rel = eps, 10 * eps
-            solver.settings.eps_duality_gap_abs = solver.settings.eps_duality_gap_rel = 10 * eps
-            solver.settings.max_iter = 40 if eps >= 1e-4 else 200
-            solver.settings.preconditioner_iter = 2
+            configure_piqp(solver.settings, solver_cfg)
             solver.settings.kkt_solver = getattr(piqp.KKTSolver, kkt)
             solver.setup(*parts)
         else:
-            keys = ("P", "c", "A", "b", "G", "h_l", "h_u", "x_l", "x_u")
-            solver.update(**dict(zip(keys, parts, strict=True)))
+            solver.update(**dict(zip(PIQP_PARTS, parts, strict=True)))
         solver.solve()
         ms.append((time.perf_counter() - t0) * 1e3)
         iters.append(solver.result.info.iter)
@@ -264,13 +245,20 @@ def main() -> None:
     drive(track, mpc, plant, args.laps, qss_reference(track, plant.car.params))
     st = mpc.solver.structure
     print(f"{len(qps)} QPs: {st.n_var} variables, {st.n_con} rows")
+    cfg = mpc.config.solver
+    tight = dataclasses.replace(
+        cfg, piqp_eps_abs=1e-9, piqp_eps_rel=1e-8, piqp_eps_gap=1e-8, piqp_max_iter=200
+    )
     runs = {
-        "piqp eps 1e-9 (reference)": lambda: run_piqp(st, qps, "sparse_ldlt", False, 1e-9),
-        "piqp sparse_ldlt (the loop's)": lambda: run_piqp(st, qps, "sparse_ldlt", False),
-        "piqp sparse_ldlt_cond": lambda: run_piqp(st, qps, "sparse_ldlt_cond", False),
-        "piqp sparse_ldlt_eq_cond": lambda: run_piqp(st, qps, "sparse_ldlt_eq_cond", False),
-        "piqp sparse_ldlt_ineq_cond": lambda: run_piqp(st, qps, "sparse_ldlt_ineq_cond", False),
-        "piqp sparse_multistage, stage order": lambda: run_piqp(st, qps, "sparse_multistage", True),
+        "piqp eps 1e-9 (reference)": lambda: run_piqp(st, qps, tight, "sparse_ldlt", False),
+        "piqp sparse_ldlt (the loop's)": lambda: run_piqp(st, qps, cfg, "sparse_ldlt", False),
+        **{
+            f"piqp {kkt}": lambda kkt=kkt: run_piqp(st, qps, cfg, kkt, False)
+            for kkt in ("sparse_ldlt_cond", "sparse_ldlt_eq_cond", "sparse_ldlt_ineq_cond")
+        },
+        "piqp sparse_multistage, stage order": lambda: run_piqp(
+            st, qps, cfg, "sparse_multistage", True
+        ),
         "hpipm (casadi), tol 1e-4": lambda: run_hpipm(st, qps, 1e-4),
         "hpipm (casadi), tol 1e-6": lambda: run_hpipm(st, qps, 1e-6),
     }

@@ -86,6 +86,20 @@ class OSQPBackend:
         return QPOutcome(res.x, res.y, status, int(res.info.iter), float(res.info.prim_res))
 
 
+PIQP_PARTS = ("P", "c", "A", "b", "G", "h_l", "h_u", "x_l", "x_u")
+"""Names of :meth:`PIQPBackend.problem`'s parts, as ``piqp.SparseSolver.update`` takes them."""
+
+
+def configure_piqp(settings, solver_cfg) -> None:
+    """PIQP settings from the ``solver.piqp_*`` configuration keys."""
+    c = solver_cfg
+    settings.verbose = False
+    settings.eps_abs, settings.eps_rel = c.piqp_eps_abs, c.piqp_eps_rel
+    settings.eps_duality_gap_abs = settings.eps_duality_gap_rel = c.piqp_eps_gap
+    settings.max_iter = c.piqp_max_iter
+    settings.preconditioner_iter = c.piqp_preconditioner_iter
+
+
 class PIQPBackend:
     """PIQP with equalities, inequalities and variable bounds separated (module docstring)."""
 
@@ -131,30 +145,28 @@ class PIQPBackend:
         xu[self._steer_vars] = hi[self._steer_rows]
         return xl, xu
 
-    def solve(self, px, q, ax, lo, hi, time_left_s: float, y_warm) -> QPOutcome:
-        del time_left_s, y_warm
+    def problem(self, px, q, ax, lo, hi) -> tuple:
+        """PIQP's ``(P, c, A, b, G, h_l, h_u, x_l, x_u)`` of the QP (``l <= A x <= u`` split as
+        in the class docstring). The matrices are this backend's, refilled on every call."""
         p_mat, a_eq, g = self._p, self._a_eq, self._g
         # PIQP takes writeable arrays only (the assembler's come read-only from JAX).
         p_mat.data = np.array(px)
-        q = np.array(q)
         a_eq.data = ax[self._eq_idx]
         g.data = ax[self._g_idx]
         b = np.array(lo[self._rows_eq])
         hl, hu = np.array(lo[self._rows_g]), np.array(hi[self._rows_g])
-        xl, xu = self._bounds(lo, hi)
+        return (p_mat, np.array(q), a_eq, b, g, hl, hu, *self._bounds(lo, hi))
+
+    def solve(self, px, q, ax, lo, hi, time_left_s: float, y_warm) -> QPOutcome:
+        del time_left_s, y_warm
+        parts = self.problem(px, q, ax, lo, hi)
         if self._solver is None:
             s = self._piqp.SparseSolver()
-            c = self.cfg
-            s.settings.verbose = False
-            s.settings.eps_abs, s.settings.eps_rel = c.piqp_eps_abs, c.piqp_eps_rel
-            s.settings.eps_duality_gap_abs = c.piqp_eps_gap
-            s.settings.eps_duality_gap_rel = c.piqp_eps_gap
-            s.settings.max_iter = c.piqp_max_iter
-            s.settings.preconditioner_iter = c.piqp_preconditioner_iter
-            s.setup(p_mat, q, a_eq, b, g, hl, hu, xl, xu)
+            configure_piqp(s.settings, self.cfg)
+            s.setup(*parts)
             self._solver = s
         else:
-            self._solver.update(P=p_mat, c=q, A=a_eq, b=b, G=g, h_l=hl, h_u=hu, x_l=xl, x_u=xu)
+            self._solver.update(**dict(zip(PIQP_PARTS, parts, strict=True)))
         status = self._solver.solve()
         res = self._solver.result
         st = self._piqp.Status
