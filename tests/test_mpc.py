@@ -223,9 +223,12 @@ def test_outer_track_margin_covers_the_off_tracking_corner(ocp, params):
     sqrt((R + h)^2 + l^2) - (R + h) outside the CoG's circle: the outer (right in a left turn)
     track row is tighter by that, within 2 mm for R >= 4 m; the inner row and straights are not."""
     from festgp.mpc.problem import H_NAMES, PFRIC, PKAPPA, PWL, PWR
+    from festgp.sim.metrics import Footprint
 
     c = ocp.config.constraints
     l, h = c.footprint_front_m, c.footprint_half_width_m
+    fp = Footprint()  # the defaults are the footprint the simulator counts cones with
+    assert l == pytest.approx(0.5 * fp.length_m + fp.offset_m) and h == 0.5 * fp.width_m
     right, left = H_NAMES.index("track_right"), H_NAMES.index("track_left")
     z, w = np.zeros(NZ), np.zeros(NW)
     p = np.zeros(12)

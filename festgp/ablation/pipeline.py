@@ -206,6 +206,7 @@ def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
     from festgp.sim.validation import validate_bag
 
     pred = load_gp(gp)
+    fitted_params, nominal_params = load_car(car).params, load_car().params
     rows = {}
     for track in cfg.race.test_tracks:
         folder = out / "model_rmse" / track
@@ -214,8 +215,8 @@ def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
         rows[track] = {}
         for ref in RMSE_REFERENCES:
             kw = dict(reference=ref, steering="measured-ramp", horizons_s=cfg.horizons_s)
-            fitted = validate_bag(r["bag"], load_car(car).params, gp=pred, **kw)
-            nominal = validate_bag(r["bag"], load_car().params, **kw)
+            fitted = validate_bag(r["bag"], fitted_params, gp=pred, **kw)
+            nominal = validate_bag(r["bag"], nominal_params, **kw)
             fitted.to_json(folder / f"validation_{ref}.json")
             rows[track][ref] = {
                 "nominal": _rmse_dict(nominal.rmse["dynamic"]),
@@ -368,7 +369,7 @@ def run_ablation(
                 "lap_time_change_vs_mpc": table[c]["median_lap_ratio_to_qss"] / base - 1.0
             }
             for key in RMSE_REFERENCES.values():
-                suffix = "" if key == "prediction_rmse" else "_truth"
+                suffix = key.removeprefix("prediction_rmse")  # "" or "_truth"
                 for name, metric in (("vy", "vy_rmse_mps@1s"), ("r", "r_rmse_radps@1s")):
                     comparison[c][f"{name}_rmse_change_1s{suffix}"] = (
                         table[c][key].get(metric, np.nan) / table["mpc"][key].get(metric, np.nan)

@@ -41,7 +41,7 @@ def record_solver_calls(controller: MPCController) -> list:
 
     def recorded(zbar, wbar, pstage, x0, a_prev, params, **kw):
         res = solve(zbar, wbar, pstage, x0, a_prev, params, **kw)
-        extra = prep_ms.get(id(kw.get("prepared")), 0.0) if "prepared" in kw else 0.0
+        extra = prep_ms.get(id(kw.get("prepared")), 0.0)
         prep_ms.clear()
         calls.append(
             {
