@@ -176,6 +176,8 @@ def bench_mpc(laps: int = 2) -> dict:
             "max_abs_lateral_error_m": s["max_abs_lateral_error_m"],
             "controller_step_ms": s["step_time_ms"],
             "prepare_ms": s["prepare_time_ms"],
+            "cycle_ms": s["cycle_time_ms"],
+            "feedback": mpc.config.solver.feedback,
             "rti_solve_ms": percentiles(rti_ms),
             "rti_solve_plus_prepare_ms": percentiles(rti_total_ms),
             "stats": s["controller_stats"],
@@ -189,6 +191,22 @@ def bench_mpc(laps: int = 2) -> dict:
     out["ipopt_over_rti_p99"] = ipopt["solve_ms"]["p99"] / rti["p99"]
     rti_med = rti["median"]
     out["ipopt_over_rti_median"] = ipopt["solve_ms"]["median"] / rti_med
+    # the other feedback (advanced step <-> QP solve at the step) on the same plant and laps
+    other = "qp" if mpc.config.solver.feedback != "qp" else "advanced-step"
+    o, _ = drive(
+        track, MPCController(params, solver={"feedback": other}), make_plant(track), laps, qss
+    )
+    out["mpc_other_feedback"] = {
+        "feedback": other,
+        "lap_times_s": o["lap_times_s"],
+        "cones_hit": o["cones_hit"],
+        "track_limit_violations": o["track_limit_violations"],
+        "max_abs_lateral_error_m": o["max_abs_lateral_error_m"],
+        "controller_step_ms": o["step_time_ms"],
+        "prepare_ms": o["prepare_time_ms"],
+        "cycle_ms": o["cycle_time_ms"],
+        "aborted": o["aborted"],
+    }
     for name, cls in BASELINES.items():
         b, _ = drive(track, cls(params), make_plant(track), laps, qss)
         out[name] = {
@@ -230,8 +248,9 @@ def _table(results: dict) -> str:
         r, ip = m["mpc"], m["ipopt_same_problems"]["solve_ms"]
         for label, v in (
             ("MPC controller step, FSG (RTI N=40): estimate -> command", r["controller_step_ms"]),
-            ("  RTI solve (feedback phase: x0 into the QP, QP solve)", r["rti_solve_ms"]),
-            ("  RTI preparation after the command (linearise, assemble)", r["prepare_ms"]),
+            (f"  RTI solve (feedback phase, {r['feedback']})", r["rti_solve_ms"]),
+            ("  RTI preparation after the command", r["prepare_ms"]),
+            ("  controller step + preparation (compute per period)", r["cycle_ms"]),
             ("  RTI preparation + solve (the whole optimisation)", r["rti_solve_plus_prepare_ms"]),
             ("  IPOPT, same problems", ip),
         ):
@@ -246,6 +265,18 @@ def _table(results: dict) -> str:
         laps = ", ".join(f"{t:.2f}" for t in r["lap_times_s"])
         label = f"  MPC laps (s), QSS {m['qss_lap_time_s']:.2f} s"
         lines.append(f"{label:<60} {laps}")
+        if "mpc_other_feedback" in m:
+            o = m["mpc_other_feedback"]
+            for label, v in (
+                (f"MPC with feedback {o['feedback']}: controller step", o["controller_step_ms"]),
+                ("  controller step + preparation (compute per period)", o["cycle_ms"]),
+            ):
+                lines.append(f"{label:<60} {v['median']:>9.2f} ms {v['p99']:>9.2f} ms")
+            laps = ", ".join(f"{t:.2f}" for t in o["lap_times_s"])
+            label = (
+                f"  laps (s), cones {o['cones_hit']}, max |e| {o['max_abs_lateral_error_m']:.2f} m"
+            )
+            lines.append(f"{label:<60} {laps}")
         for name in ("pure-pursuit", "stanley"):
             b = m.get(name, {})
             laps = ", ".join(f"{t:.2f}" for t in b.get("lap_times_s", [])) or str(b.get("aborted"))

@@ -85,7 +85,7 @@ def rti(ocp, params):
 
 @pytest.fixture(scope="module")
 def rti_osqp(ocp, params):
-    cfg = ocp.config.replace(solver={"qp_solver": "osqp"})
+    cfg = ocp.config.replace(solver={"qp_solver": "osqp", "feedback": "qp"})
     return RTISolver(OCP.build(cfg, params), params)
 
 

@@ -97,6 +97,18 @@ class Solver:
     sqp_iterations: int = 1
     first_iterations: int = 8
     prepare: bool = True  # RTI preparation phase after each command (MPCController.prepare)
+    # "qp": solve the QP when the estimate arrives; "advanced-step": solve it in the
+    # preparation for the plan's predicted state and correct it by its x0 sensitivity
+    # (festgp.mpc.sensitivity): rows violated by more than advanced_step_tolerance (row units:
+    # m, m/s, 1) are held at their bound and active rows whose multiplier falls below
+    # -advanced_step_release_tolerance (cost units per row unit) released, up to
+    # advanced_step_corrections times. A correction that has not settled by then is used if
+    # no row is violated by more than advanced_step_accept_violation; else the QP is solved.
+    feedback: str = "qp"
+    advanced_step_tolerance: float = 0.01
+    advanced_step_release_tolerance: float = 0.01
+    advanced_step_corrections: int = 2
+    advanced_step_accept_violation: float = 0.1
     qp_solver: str = "piqp"
     piqp_max_iter: int = 40
     piqp_eps_abs: float = 1e-4
@@ -193,6 +205,7 @@ CHOICES = {
     "constraints.lateral_limit": ("vy", "slip"),
     "delay.mode": ("predict", "nth-command", "none"),
     "solver.qp_solver": ("piqp", "osqp"),
+    "solver.feedback": ("qp", "advanced-step"),
 }
 
 
@@ -228,6 +241,10 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "solver.piqp_preconditioner_iter": s.piqp_preconditioner_iter >= 0,
         "solver.step_regularization": s.step_regularization >= 0,
         "solver.time_budget_ms": s.time_budget_ms > 0,
+        "solver.advanced_step_tolerance": s.advanced_step_tolerance >= 0,
+        "solver.advanced_step_corrections": s.advanced_step_corrections >= 0,
+        "solver.advanced_step_release_tolerance": s.advanced_step_release_tolerance >= 0,
+        "solver.advanced_step_accept_violation": s.advanced_step_accept_violation >= 0,
         "solver.max_plan_slack": s.max_plan_slack > 0,
         "delay.actuation_s": d.actuation_s >= 0,
         "delay.command_index": 0 <= d.command_index < h.steps,
@@ -241,6 +258,12 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "uncertainty.max_lateral_fraction": 0 <= cfg.uncertainty.max_lateral_fraction < 1,
         "uncertainty.min_friction_factor": 0 < cfg.uncertainty.min_friction_factor <= 1,
     }
+    if s.feedback == "advanced-step" and not (s.prepare and s.qp_solver == "piqp"):
+        raise MPCConfigError(
+            path,
+            "'advanced-step' needs qp_solver: piqp and prepare: true (or set feedback: qp)",
+            "solver.feedback",
+        )
     weights = dataclasses.asdict(cfg.cost)
     for key, value in weights.items():
         if isinstance(value, float):

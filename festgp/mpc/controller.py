@@ -390,6 +390,8 @@ class MPCController:
         )
         self.qp_iterations.append(res.qp_iterations)
         self.solve_ms.append(res.solve_ms)
+        if res.stats.get("advanced_step_rejected"):
+            self.events["advanced step rejected (QP solved)"] += 1
         if not res.ok or not (np.all(np.isfinite(res.z)) and np.all(np.isfinite(res.w))):
             self.events[f"failed: {res.status}"] += 1
             if first:

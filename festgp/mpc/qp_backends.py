@@ -136,6 +136,8 @@ class PIQPBackend:
         self._steer_rows = slice(s0, s1)
         self._steer_vars = np.arange(1, n + 1) * NZ + IDELTA
         self._solver = None
+        self._last: tuple | None = None  # the last solved QP's parts
+        self._sens = None
 
     def _bounds(self, lo, hi):
         xl = np.full(self.st.n_var, -np.inf)
@@ -167,6 +169,7 @@ class PIQPBackend:
             self._solver = s
         else:
             self._solver.update(**dict(zip(PIQP_PARTS, parts, strict=True)))
+        self._last = parts
         status = self._solver.solve()
         res = self._solver.result
         st = self._piqp.Status
@@ -176,6 +179,24 @@ class PIQPBackend:
         return QPOutcome(
             np.array(res.x), None, text, int(res.info.iter), float(res.info.primal_res)
         )
+
+    def sensitivity(self):
+        """The x0 sensitivity of the last QP's solution (:class:`KKTSensitivity`, factorised
+        at PIQP's final iterate), and that QP's inequality rows and variable bounds
+        (:meth:`KKTSensitivity.inequalities`) to check a corrected solution against; None if
+        there is no solved QP or it cannot be factorised."""
+        from festgp.mpc.sensitivity import KKTSensitivity
+
+        if self._solver is None or self._last is None:
+            return None
+        if self._sens is None:
+            self._sens = KKTSensitivity(self._p, self._a_eq, self._g, self.st.rows["x0"])
+        p_mat, _, a_eq, _, g, hl, hu, xl, xu = self._last
+        if not self._sens.factor(
+            p_mat.data, a_eq.data, g.data, hl, hu, xl, xu, self._solver.result
+        ):
+            return None
+        return self._sens, KKTSensitivity.inequalities(g, hl, hu, xl, xu)
 
 
 BACKENDS = {"piqp": PIQPBackend, "osqp": OSQPBackend}

@@ -62,11 +62,24 @@ def _compiled(ocp: OCP, params, sparse: bool):
 
 
 @dataclass(frozen=True)
+class AdvancedStep:
+    """The prepared QP solved for x0 = z_bar_0, with its x0 sensitivity (advanced step)."""
+
+    x: np.ndarray  # the QP's solution
+    sensitivity: object  # festgp.mpc.sensitivity.KKTSensitivity, factorised for this QP
+    check: tuple  # (G, h_l, h_u, x_l, x_u) of the QP
+    generation: int  # the solver's preparation count when it was factorised
+    version: int  # the sensitivity's factorisation count then
+    qp_iterations: int
+
+
+@dataclass(frozen=True)
 class PreparedQP:
     """A QP assembled ahead of its initial state (:meth:`RTISolver.prepare`)."""
 
     arrays: tuple  # (Px, q, Ax, l, u) with the x0 rows of l, u for x0 = z_bar_0
     cost: float
+    advanced: AdvancedStep | None = None
 
 
 @dataclass
@@ -95,6 +108,10 @@ class RTISolver:
         self._budget_s = ocp.config.solver.time_budget_ms * 1e-3
         self.qp = make_backend(self.structure, ocp.config.solver, self._budget_s)
         self._y: np.ndarray | None = None
+        self._generation = 0
+        self.advanced_step = ocp.config.solver.feedback == "advanced-step"
+        if self.advanced_step and not hasattr(self.qp, "sensitivity"):
+            raise ValueError("solver.feedback 'advanced-step' needs qp_solver 'piqp'")
 
     def reset(self) -> None:
         """Forget the duals (a new run or a plan that was thrown away)."""
@@ -116,11 +133,56 @@ class RTISolver:
     def prepare(self, zbar, wbar, pstage, a_prev: float, params) -> PreparedQP:
         """The QP of the first SQP iteration about (z_bar, w_bar), before the initial state is
         known (the RTI preparation phase): :meth:`solve` with ``prepared=`` then only sets the
-        x0 rows. The initial-state rows are the only ones that depend on x0 (:mod:`.qp`)."""
+        x0 rows. The initial-state rows are the only ones that depend on x0 (:mod:`.qp`).
+
+        With ``solver.feedback: advanced-step`` the QP is also solved here, for x0 = z_bar_0
+        (the plan's prediction), and its x0 sensitivity factorised (:mod:`.sensitivity`), so
+        that :meth:`solve` only corrects that solution for the new x0."""
+        t0 = time.perf_counter()
+        self._generation += 1
         zbar, wbar = np.array(zbar, dtype=float), np.array(wbar, dtype=float)
         pstage = np.asarray(pstage, dtype=float)
         *arrays, info = self.assemble(zbar, wbar, pstage, zbar[0], a_prev, params)
-        return PreparedQP(tuple(np.array(v) for v in arrays), float(info["cost"]))
+        arrays = tuple(np.array(v) for v in arrays)
+        advanced = None
+        if self.advanced_step and all(np.all(np.isfinite(v)) for v in arrays[:3]):
+            remaining = self._budget_s - (time.perf_counter() - t0)
+            res = self.qp.solve(*arrays, remaining, None)
+            within = time.perf_counter() - t0 <= self._budget_s
+            if res.status == "solved" and within and np.all(np.isfinite(res.x)):
+                sens = self.qp.sensitivity()
+                if sens is not None:
+                    advanced = AdvancedStep(
+                        np.array(res.x),
+                        sens[0],
+                        sens[1],
+                        self._generation,
+                        sens[0].version,
+                        res.iterations,
+                    )
+        return PreparedQP(arrays, float(info["cost"]), advanced)
+
+    def _advanced_step(self, prepared: PreparedQP, d_x0: np.ndarray):
+        """The prepared solution corrected for the x0 change ``d_x0``
+        (:meth:`KKTSensitivity.corrected`), the worst violation of the QP's inequality rows
+        and bounds left, the correction rounds, and whether it is the QP's solution to the
+        configured tolerances; None if stale."""
+        adv = prepared.advanced
+        stale = adv.generation != self._generation or adv.sensitivity.version != adv.version
+        if stale:
+            return None, math.inf, 0, False
+        c = self.ocp.config.solver
+        x, viol, rounds, accurate = adv.sensitivity.corrected(
+            adv.x,
+            d_x0,
+            adv.check,
+            c.advanced_step_tolerance,
+            c.advanced_step_release_tolerance,
+            c.advanced_step_corrections,
+        )
+        if not np.all(np.isfinite(x)):
+            return None, math.inf, rounds, False
+        return x, viol, rounds, accurate
 
     def solve(
         self,
@@ -146,8 +208,28 @@ class RTISolver:
         pstage = np.asarray(pstage, dtype=float)
         qp_iters, it, status, prim, step, cost = 0, 0, "not run", math.nan, math.nan, math.nan
         ok = False
-        max_res = self.ocp.config.solver.max_residual
+        scfg = self.ocp.config.solver
+        max_res = scfg.max_residual
+        stats = {}
         for it in range(1, iterations + 1):
+            if it == 1 and prepared is not None and prepared.advanced is not None:
+                x_adv, viol, rounds, accurate = self._advanced_step(prepared, x0 - z[0])
+                stats["advanced_step_violation"] = viol
+                stats["advanced_step_corrections"] = rounds
+                usable = viol <= scfg.advanced_step_accept_violation
+                if x_adv is not None and (accurate or usable):
+                    adv = prepared.advanced
+                    status = "advanced step" if accurate else "advanced step (unsettled)"
+                    ok, prim, cost = True, 0.0, prepared.cost
+                    qp_iters += adv.qp_iterations
+                    dz, dw = self.structure.split(x_adv)
+                    z, w = z + dz, w + dw
+                    w = np.clip(w, self.ocp.w_lower, self.ocp.w_upper)
+                    step = float(np.max(np.abs(dw)))
+                    if step <= tol:
+                        break
+                    continue
+                stats["advanced_step_rejected"] = True
             if it == 1 and prepared is not None:
                 px, q, ax, lo, hi = prepared.arrays
                 lo, hi = lo.copy(), hi.copy()
@@ -202,4 +284,5 @@ class RTISolver:
             step_norm=step,
             cost=cost,
             solve_ms=(time.perf_counter() - t0) * 1e3,
+            stats=stats,
         )

@@ -166,6 +166,8 @@ def run_closed_loop(
             "laps_requested": laps,
             "step_time_ms": percentiles(step_ms, nan_when_empty=True),
             "prepare_time_ms": percentiles(np.asarray(log["prep_ms"]), nan_when_empty=True),
+            # the controller's whole compute per control period (step + preparation)
+            "cycle_time_ms": percentiles(step_ms + np.asarray(log["prep_ms"]), nan_when_empty=True),
             "deadline_misses": deadline_misses,
             "control_rate_hz": controller.rate_hz,
             "qss_lap_time_s": qss_lap_time_s,

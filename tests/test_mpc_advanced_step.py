@@ -1,0 +1,104 @@
+"""The advanced-step feedback: the QP solved ahead for the predicted state, corrected by its x0
+sensitivity when the estimate arrives (festgp.mpc.sensitivity), and solved again when the
+correction leaves the QP's active set."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from festgp.mpc.config import MPCConfigError, load_mpc_config
+from festgp.mpc.problem import IA, IDD, NW, NZ, OCP
+from festgp.mpc.qp_backends import PIQPBackend
+from festgp.mpc.reference import stage_parameters
+from festgp.mpc.rti import RTISolver
+
+TIGHT = {
+    "feedback": "advanced-step",
+    "piqp_eps_abs": 1e-9,
+    "piqp_eps_rel": 1e-9,
+    "piqp_eps_gap": 1e-9,
+    "piqp_max_iter": 100,
+    "time_budget_ms": 1e5,
+}
+
+
+@pytest.fixture(scope="module")
+def setup(params, track):
+    cfg = load_mpc_config().replace(solver=TIGHT)
+    ocp = OCP.build(cfg, params)
+    solver = RTISolver(ocp, params)
+    n, v, s0 = ocp.n, 9.0, 60.0
+    s_abs = s0 + v * ocp.dt * np.arange(n + 1)
+    smp = track.interpolate(s_abs)
+    origin = np.asarray(smp.xy[0])
+    z = np.zeros((n + 1, NZ))
+    z[:, 0:2] = smp.xy - origin
+    z[:, 2] = smp.psi
+    z[:, 3] = v
+    z[:, 7] = s_abs - s0
+    w = np.zeros((n, NW))
+    w[:, 2] = v
+    p = stage_parameters(track, s_abs[1:], np.full(n, 12.0), origin_xy=origin, s_origin=s0)
+    p[:, 5:7] = ocp.config.constraints.track_margin_m + 0.3  # a 0.6 m band
+    return ocp, solver, z, w, p
+
+
+def _reference(ocp, solver, z, w, p, x0, params):
+    """The QP for the actual x0, solved from scratch: the plan it gives."""
+    px, q, ax, lo, hi, _ = (np.asarray(v) for v in solver.assemble(z, w, p, x0, 0.0, params))
+    res = PIQPBackend(solver.structure, ocp.config.solver, 1.0).solve(px, q, ax, lo, hi, 1.0, None)
+    assert res.status == "solved"
+    _, dw = solver.structure.split(res.x)
+    return np.clip(w + dw, ocp.w_lower, ocp.w_upper)
+
+
+def test_sensitivity_step_is_the_qp_solution_for_the_new_state(setup, params):
+    ocp, solver, z, w, p = setup
+    prepared = solver.prepare(z, w, p, 0.0, params)
+    assert prepared.advanced is not None
+    _, dw_pred = solver.structure.split(prepared.advanced.x)
+    w_pred = w + dw_pred
+    x0 = z[0] + np.array([0.03, -0.04, 0.01, 0.15, 0.03, -0.02, 0.0, 0.02])
+    res = solver.solve(z, w, p, x0, 0.0, params, prepared=prepared)
+    assert res.ok and res.status == "advanced step", res.status
+    assert res.stats["advanced_step_violation"] <= 1e-6
+    ref = _reference(ocp, solver, z, w, p, x0, params)
+    err = np.abs(res.w[0, [IA, IDD]] - ref[0, [IA, IDD]])
+    uncorrected = np.abs(w_pred[0, [IA, IDD]] - ref[0, [IA, IDD]])
+    assert np.all(err < 1e-4), err  # exact while the active set stays
+    assert np.max(uncorrected) > 100 * np.max(err)  # and the correction matters
+    np.testing.assert_allclose(res.w, ref, atol=1e-3)  # the whole plan, slacks included
+    # an active row to keep: the acceleration rate binds at the first stage (a_prev = 0)
+    assert w_pred[0, IA] == pytest.approx(ocp.jerk_step_mps2, abs=1e-6)
+    assert res.w[0, IA] == pytest.approx(ocp.jerk_step_mps2, abs=1e-6)
+
+
+def test_a_correction_that_changes_the_active_set_solves_the_qp(setup, params):
+    ocp, solver, z, w, p = setup
+    prepared = solver.prepare(z, w, p, 0.0, params)
+    x0 = z[0].copy()
+    x0[0:2] += 1.0 * np.array([-np.sin(z[0, 2]), np.cos(z[0, 2])])  # 1 m to the left
+    res = solver.solve(z, w, p, x0, 0.0, params, prepared=prepared)
+    assert res.stats["advanced_step_violation"] > ocp.config.solver.advanced_step_tolerance
+    assert res.stats.get("advanced_step_rejected") and res.status == "solved"
+    np.testing.assert_allclose(res.w, _reference(ocp, solver, z, w, p, x0, params), atol=1e-4)
+
+
+def test_a_stale_advanced_step_is_not_used(setup, params):
+    """A preparation replaced by a later one has lost its factorisation: the QP is solved."""
+    _, solver, z, w, p = setup
+    old = solver.prepare(z, w, p, 0.0, params)
+    solver.prepare(z, w, p + 0.0, 0.0, params)
+    res = solver.solve(z, w, p, z[0], 0.0, params, prepared=old)
+    assert res.status == "solved" and res.stats.get("advanced_step_rejected")
+
+
+def test_advanced_step_needs_piqp_and_the_preparation():
+    cfg = load_mpc_config()
+    for bad in ({"qp_solver": "osqp"}, {"prepare": False}):
+        with pytest.raises(MPCConfigError, match=r"solver\.feedback.*needs qp_solver: piqp"):
+            cfg.replace(solver={"feedback": "advanced-step", **bad})
+    assert dataclasses.replace(cfg.solver, feedback="qp", qp_solver="osqp").qp_solver == "osqp"
