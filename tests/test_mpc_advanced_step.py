@@ -76,7 +76,24 @@ def test_sensitivity_step_is_the_qp_solution_for_the_new_state(setup, params):
     assert res.w[0, IA] == pytest.approx(ocp.jerk_step_mps2, abs=1e-6)
 
 
-def test_a_correction_that_changes_the_active_set_solves_the_qp(setup, params):
+@pytest.mark.parametrize("dv, rounds", [(1.0, 1), (3.0, 2)])
+def test_active_set_corrections_reach_the_qp_solution(setup, params, dv, rounds):
+    """The car 1 or 3 m/s faster than planned: the acceleration-rate row of the first stage is
+    released (and in the second round other rows change), and the corrected plan is the QP's
+    solution for the new state (the first acceleration goes from +4 to +2.7 or -3.5 m/s^2)."""
+    ocp, solver, z, w, p = setup
+    prepared = solver.prepare(z, w, p, 0.0, params)
+    x0 = z[0].copy()
+    x0[3] += dv
+    res = solver.solve(z, w, p, x0, 0.0, params, prepared=prepared)
+    assert res.status == "advanced step" and res.stats["advanced_step_corrections"] == rounds
+    ref = _reference(ocp, solver, z, w, p, x0, params)
+    np.testing.assert_allclose(res.w, ref, atol=1e-4)
+    assert ref[0, IA] < ocp.jerk_step_mps2 - 1.0  # the active set did change
+
+
+def test_a_new_active_set_is_left_to_the_qp(setup, params):
+    """1 m to the left in a 0.6 m band: the corrections do not settle, the QP is solved."""
     ocp, solver, z, w, p = setup
     prepared = solver.prepare(z, w, p, 0.0, params)
     x0 = z[0].copy()

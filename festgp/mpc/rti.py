@@ -67,7 +67,7 @@ class AdvancedStep:
 
     x: np.ndarray  # the QP's solution
     sensitivity: object  # festgp.mpc.sensitivity.KKTSensitivity, factorised for this QP
-    check: tuple  # (G, h_l, h_u, x_l, x_u) of the QP
+    check: tuple  # (M, lo, hi): the QP's inequality rows and variable bounds
     generation: int  # the solver's preparation count when it was factorised
     version: int  # the sensitivity's factorisation count then
     qp_iterations: int

@@ -15,7 +15,8 @@ complementarity products z s held at their barrier values, give
 
 D_b likewise for the variable bounds; db is non-zero in the x0 rows only. Active rows carry large
 weights (held), inactive ones vanishing ones. The step is exact for the QP while the active set
-does not change; :meth:`KKTSensitivity.violation` tells when it did. The KKT matrix keeps one
+does not change; :meth:`KKTSensitivity.corrected` detects and corrects a change (a refactorisation
+there counts as a new factorisation, so a prepared step is used once). The KKT matrix keeps one
 sparsity pattern, so it is refilled by index maps (one ``bincount``) and refactorised with QDLDL
 (Stellato et al., the LDL' of OSQP) without a new symbolic analysis.
 """
@@ -164,7 +165,6 @@ class KKTSensitivity:
         worst violation left (inf when more than ``MAX_HELD`` rows change), rounds used,
         whether x is the QP's solution to those tolerances)."""
         m_rows, lo, hi = check
-        version = self.version
         released = np.zeros(m_rows.shape[0], dtype=bool)
         held: dict[int, bool] = {}  # row -> held at its upper bound (else its lower one)
         mx_ref = m_rows @ x_ref
@@ -215,8 +215,6 @@ class KKTSensitivity:
                 dx, nu = self._with_rows(base, rows, target)
             else:
                 dx, nu = base, np.zeros(0)
-        if self.version != version:  # refactorised for this x0: no second use
-            self.version += 1
         return x_ref + dx, worst, rounds, accurate
 
     def _with_rows(self, base, rows: sp.csr_matrix, t) -> np.ndarray:
