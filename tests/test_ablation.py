@@ -14,7 +14,7 @@ def tiny() -> AblationConfig:
     cfg = AblationConfig()
     return replace(
         cfg,
-        recording=replace(cfg.recording, tracks=("trackdrive-11",), cautions=(0.6, 0.75), laps=1),
+        recording=replace(cfg.recording, tracks=("trackdrive-11",), cautions=(0.7, 0.85), laps=1),
         fit=replace(cfg.fit, adam_steps=30, lbfgs_steps=0),
         gp=replace(cfg.gp, n_inducing=30, steps=100),
         race=replace(
@@ -22,7 +22,7 @@ def tiny() -> AblationConfig:
             test_tracks=("festgp-trackdrive",),
             plants=("fest18_real",),
             seeds=(0,),
-            cautions=(0.75,),
+            cautions=(0.85,),
             laps=2,
         ),
         horizons_s=(0.5, 1.0),

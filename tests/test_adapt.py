@@ -251,9 +251,11 @@ def test_adapter_needs_a_gp_mpc(params):
 
 
 # --------------------------------------------------------------------- friction drop, closed loop
-CAUTION = 0.65
-"""Target speed 0.65 x QSS for training and test alike: at the default 0.75 the unadapted first
-pass over the x0.7 patch already slides off the track (measured), before anything can adapt."""
+CAUTION = 0.7
+"""Target speed 0.7 x QSS for training and test alike (measured): at 0.75 the unadapted first pass
+over the x0.7 patch slides off the track before anything can adapt; at 0.65 the car crosses the
+patch so calmly that the initial GP's error there (1.0 m/s^2) is hardly above the rest (0.8), and
+adaptation has nothing to show."""
 MPC_OPTIONS = {"reference": {"speed_caution": CAUTION}, "solver": {"time_budget_ms": 200.0}}
 """A wide solver time budget: the runs do not depend on the load of the test machine."""
 PATCH_M = (220.0, 300.0)  # data/plants/fest18_friction_drop.yaml
@@ -339,8 +341,8 @@ def test_friction_drop_run_is_clean_and_the_adapter_cheap(drop_run):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="measured: 10.57 m/s in the patch in both laps, as the non-adapting GP-MPC (10.57, "
-    "10.58). The speed follows the QSS target unless a constraint binds, and none does here; "
+    reason="measured: 10.36 and 10.38 m/s mean speed in the patch in the first and second lap. "
+    "The speed follows the QSS target unless a constraint binds, and none does here; "
     "the variance tightening stays small (friction factor about 0.97 with or without "
     "adaptation); the adapted mean has no position feature to see the patch coming",
 )

@@ -286,6 +286,36 @@ def test_delay_predictor_integrates_the_sent_commands(params):
     assert far[0] == pytest.approx(10.0 * 0.55 + 0.5 * 2.0 * 0.55**2, rel=1e-3)
 
 
+def test_fresh_velocities_replace_the_prediction_at_the_estimate_time(params):
+    """A wheel-speed v_x measured at time_s already holds the acceleration since the pose: the
+    prediction takes it there and integrates only the actuation time onto it."""
+    pred = DelayPredictor(params, 0.01)
+    buf = CommandBuffer()
+    buf.clear(0.0)
+    buf.push(0.0, 2.0, 0.0)
+    x = np.array([0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0])  # pose (and its v_x) at t = 0
+    fresh = {3: 10.2, 5: 0.0}  # v_x measured at t = 0.1: 10 + 2 x 0.1
+    out, horizon = pred.predict(x, 0.0, 0.1, 0.15, buf, fresh=fresh)
+    assert horizon == pytest.approx(0.25)
+    assert out[3] == pytest.approx(10.2 + 2.0 * 0.15, rel=1e-4)
+    assert out[0] == pytest.approx(10.0 * 0.25 + 0.5 * 2.0 * 0.25**2, rel=1e-3)
+    held, _ = pred.predict(x, 0.0, 0.1, 0.15, buf, fresh={3: 10.0})
+    assert held[3] == pytest.approx(10.0 + 2.0 * 0.15, rel=1e-4)  # nothing added twice
+
+
+def test_target_speed_brakes_and_drives_within_the_acceleration_bounds(params, track):
+    """The target speed asks for no more than accel_min/accel_max (drag aside): the plain QSS
+    profile brakes on grip alone, far harder than the MPC may."""
+    c = MPCController(params, constraints={"accel_min_mps2": -8.0, "accel_max_mps2": 5.0})
+    c.reset(track)
+    v = c.speed.v_ref / c.speed.caution
+    a = np.diff(v**2) / (2.0 * track.spacing)
+    ch, aero = params.chassis, params.aero
+    drag = float(aero.drag_area_m2 * aero.dynamic_pressure(v.max()) / ch.mass_kg)  # helps braking
+    assert a.min() >= -8.0 - drag - 1e-6 and a.max() <= 5.0 + 1e-6
+    assert a.min() < -7.0  # the bound is used, not only respected
+
+
 # ------------------------------------------------------------------ fallbacks
 def _estimate(track, t=1.0, v=6.0, **kw):
     x, y, yaw = track.start_pose

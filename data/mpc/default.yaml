@@ -18,7 +18,7 @@ cost:
   slack_l2: 200.0
 constraints:
   accel_min_mps2: -10.0
-  accel_max_mps2: 6.0
+  accel_max_mps2: 8.0               # 10 hit a cone leaving the FSG hairpin at caution 0.85
   jerk_max_mps3: 80.0
   track_margin_m: 1.2              # half the car's width (0.7 m) plus 0.5 m to the cone line
                                    # (1.0 hit cones on FSG with the biased, delayed plant)
@@ -30,8 +30,8 @@ constraints:
   friction_long_ratio: 1.0
   power_limit: true
   stop_decel_mps2: 6.0
-reference: {speed_caution: 0.75}   # target speed: 0.75 x the QSS profile (tracking cost);
-                                   # 0.8 slid (v_y 2.7 m/s) and hit cones on FSG, fest18_real
+reference: {speed_caution: 0.85}   # target speed: 0.85 x the QSS profile within the accel bounds
+                                   # (tracking cost); 0.875 hit cones in the FSG hairpins
 solver:
   sqp_iterations: 1
   first_iterations: 8

@@ -24,7 +24,7 @@ class Recording:
 
     tracks: tuple[str, ...] = ("trackdrive-11", "trackdrive-12")
     controller: str = "mpc"
-    cautions: tuple[float, ...] = (0.6, 0.75)
+    cautions: tuple[float, ...] = (0.7, 0.85)
     laps: int = 3
     plant: str = "fest18_real"
     seed: int = 100
@@ -59,6 +59,7 @@ class Race:
     cautions: tuple[float, ...] = (0.7, 0.75, 0.8, 0.85, 0.9)
     tune_plant: str = "fest18_real"
     laps: int = 2
+    rmse_caution: float = 0.85  # the physics MPC's caution on the logs the model RMSE is taken on
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,7 @@ def validate(cfg: AblationConfig, path) -> None:
         "recording.tracks": len(cfg.recording.tracks) >= 1,
         "race.test_tracks": len(cfg.race.test_tracks) >= 1,
         "race.cautions": bool(cfg.race.cautions) and all(0 < c <= 1.2 for c in cfg.race.cautions),
+        "race.rmse_caution": 0 < cfg.race.rmse_caution <= 1.2,
         "race.laps": cfg.race.laps >= 2,
         "gp.n_inducing": cfg.gp.n_inducing >= 4,
     }

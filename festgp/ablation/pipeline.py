@@ -197,8 +197,8 @@ floor is about 0.06 m/s at 1 s) and the simulator's true state (the model error 
 
 
 def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
-    """Multi-step prediction RMSE on one log per test track (physics MPC at caution 0.7, plant
-    fest18_real, seed 0), for the nominal physics, the fitted physics and fitted + GP, against
+    """Multi-step prediction RMSE on one log per test track (physics MPC at ``race.rmse_caution``,
+    plant fest18_real, seed 0), for the nominal physics, the fitted physics and fitted + GP, against
     both references of :data:`RMSE_REFERENCES`; the measured steering ramps between samples
     (``steering="measured-ramp"``, as the rack moves and as the GP's training pairs do)."""
     from festgp.gp import load_gp
@@ -210,8 +210,10 @@ def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
     rows = {}
     for track in cfg.race.test_tracks:
         folder = out / "model_rmse" / track
-        r = drive(track=track, controller="mpc", caution=0.7, laps=2, plant="fest18_real",
-                  seed=0, car=str(car), out=str(folder), record=True)  # fmt: skip
+        r = drive(
+            track=track, controller="mpc", caution=cfg.race.rmse_caution, laps=2,
+            plant="fest18_real", seed=0, car=str(car), out=str(folder), record=True,
+        )  # fmt: skip
         rows[track] = {}
         for ref in RMSE_REFERENCES:
             kw = dict(reference=ref, steering="measured-ramp", horizons_s=cfg.horizons_s)

@@ -21,7 +21,10 @@ class StateEstimate:
 
     ``pose_time_s`` is the time the pose was valid (``time_s - pose_time_s`` is its age, about
     the SLAM latency); ``delta_cmd_rad`` is the steering angle last commanded; ``delta_meas_rad``
-    the measured one (rack potentiometer through the nominal table).
+    the measured one (rack potentiometer through the nominal table). ``vx_fresh`` /
+    ``yaw_rate_fresh``: that value was measured at ``time_s`` (within a sensor period: wheel
+    speeds, IMU), not with the pose (SLAM odometry), so a delay prediction must not add the
+    pose's age onto it.
     """
 
     time_s: float
@@ -36,6 +39,8 @@ class StateEstimate:
     delta_cmd_rad: float
     ax_mps2: float = 0.0
     ay_mps2: float = 0.0
+    vx_fresh: bool = False
+    yaw_rate_fresh: bool = False
 
     def as_array(self) -> np.ndarray:
         """[X, Y, psi, v_x, v_y, r, delta] in the dynamic bicycle's state order."""

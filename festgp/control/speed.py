@@ -37,15 +37,19 @@ def static_tyre_loads(params: VehicleParams) -> tuple[float, float]:
 
 
 def qss_car_from_params(
-    params: VehicleParams, mu: float | None = None, max_brake_decel_mps2: float = math.inf
+    params: VehicleParams,
+    mu: float | None = None,
+    max_brake_decel_mps2: float = math.inf,
+    max_drive_accel_mps2: float = math.inf,
 ) -> QSSCar:
     """The QSS point-mass car of a vehicle.
 
     Road mu: ``mu`` if given, else the lower of the front and rear tyre friction at their static
     per-tyre loads (MF 5.2: mu_y(F_z) with LMUY; simple magic formula: its ``mu``; a linear tyre
     has none, so ``mu`` is required). Drive force limit: motor_count * motor torque * gear ratio /
-    wheel radius. Braking is grip-limited (friction circle incl. downforce, drag helps) unless
-    ``max_brake_decel_mps2`` is finite.
+    wheel radius, and at most m ``max_drive_accel_mps2`` (m/s^2). Braking is grip-limited
+    (friction circle incl. downforce, drag helps) unless ``max_brake_decel_mps2`` (m/s^2) is
+    finite.
     """
     if mu is None:
         fz_f, fz_r = static_tyre_loads(params)
@@ -55,6 +59,7 @@ def qss_car_from_params(
         mu = min(mus)
     lim, ch, aero = params.limits, params.chassis, params.aero
     drive = lim.motor_count * lim.motor_torque_nm * lim.gear_ratio / float(ch.wheel_radius_m)
+    drive = min(drive, float(ch.mass_kg) * max_drive_accel_mps2)
     return QSSCar(
         mass_kg=float(ch.mass_kg),
         mu=float(mu),

@@ -78,7 +78,8 @@ class Constraints:
 
 @dataclass(frozen=True)
 class Reference:
-    """Target speed of the tracking cost: ``speed_caution`` x the QSS speed profile."""
+    """Target speed of the tracking cost: ``speed_caution`` x the QSS speed profile of the car
+    braking and driving within ``constraints.accel_min_mps2`` / ``accel_max_mps2`` (m/s^2)."""
 
     speed_caution: float = 0.75
 
@@ -141,6 +142,9 @@ class Delay:
     command_index: int = 4  # 0-based: 4 is the thesis's "5th command" (250 ms)
     prediction_dt_s: float = 0.01
     max_pose_age_s: float = 0.5
+    # ``predict``: the estimate's v_x and r marked fresh (wheel speeds, IMU: measured at its
+    # time, not the pose's) are taken at that time (DelayPredictor.predict, ``fresh``)
+    fresh_velocities: bool = True
 
 
 @dataclass(frozen=True)

@@ -115,7 +115,15 @@ class MPCController:
         self.mu_g = road_mu_g(params) if self.tighten else None
         self.predictor = DelayPredictor(self.model_params, cfg.delay.prediction_dt_s)
         self.buffer = CommandBuffer()
-        self.qss_car = qss_car_from_params(params)
+        # The target speed asks for no more than the inputs can give: the QSS profile brakes and
+        # drives within the acceleration bounds (on grip alone it braked and drove far harder
+        # than the bounds allow on FSG, and the MPC came into the corners too fast).
+        c = cfg.constraints
+        self.qss_car = qss_car_from_params(
+            params,
+            max_brake_decel_mps2=-c.accel_min_mps2,
+            max_drive_accel_mps2=c.accel_max_mps2,
+        )
         self.track: Track | None = None
         self._reset_state()
 
@@ -348,8 +356,14 @@ class MPCController:
         x0 = x_est.copy()
         predicted_s = 0.0
         if dcfg.mode == "predict":
+            now = {}  # measured at time_s: taken there, not predicted from the pose
+            if dcfg.fresh_velocities:
+                if est.vx_fresh:
+                    now[IVX] = est.vx_mps
+                if est.yaw_rate_fresh:
+                    now[IR] = est.yaw_rate_radps
             x0, predicted_s = self.predictor.predict(
-                x_est, est.pose_time_s, est.time_s, dcfg.actuation_s, self.buffer
+                x_est, est.pose_time_s, est.time_s, dcfg.actuation_s, self.buffer, now
             )
             x0[IDELTA] = est.delta_cmd_rad
         s0 = self._project(x0[:2])

@@ -116,19 +116,44 @@ class DelayPredictor:
             np.asarray(self._run(x, np.zeros(m + 1), z, z > 0, self._gp()))
 
     def predict(
-        self, x_pose, pose_time_s: float, time_s: float, actuation_s: float, buffer: CommandBuffer
+        self,
+        x_pose,
+        pose_time_s: float,
+        time_s: float,
+        actuation_s: float,
+        buffer: CommandBuffer,
+        fresh: dict[int, float] | None = None,
     ):
         """State (7,) at ``time_s + actuation_s`` from the state ``x_pose`` valid at pose time.
 
-        The steering entry of the result is the angle at the wheels then (= the command in force
-        at ``time_s``). Horizons beyond ``max_horizon_s`` are cut (the prediction is then short).
+        ``fresh``: states measured at ``time_s`` rather than at the pose time, by state index
+        (the wheel-speed v_x and the IMU yaw rate, :class:`festgp.control.base.StateEstimate`):
+        the prediction then runs to ``time_s``, takes these values there and goes on to
+        ``time_s + actuation_s``, instead of integrating the accelerations of the pose's age
+        onto a speed that has them already (on FSG that put the plan's initial v_x tenths of a
+        m/s off the plant's when braking or accelerating). The steering entry of the result is
+        the angle at the wheels then (= the command in force at ``time_s``). Segments beyond
+        ``max_horizon_s`` are cut (the prediction is then short). Returns the state and the
+        seconds predicted.
         """
-        horizon = max(time_s + actuation_s - pose_time_s, 0.0)
-        steps = min(round(horizon / self.dt), self.m)
+        x = np.asarray(x_pose, dtype=float)
+        t_end = time_s + actuation_s
+        if not fresh:
+            return self._segment(x, pose_time_s, t_end, time_s, actuation_s, buffer)
+        x, h1 = self._segment(x, pose_time_s, time_s, time_s, actuation_s, buffer)
+        for i, v in fresh.items():
+            x[i] = v
+        x, h2 = self._segment(x, pose_time_s + h1, t_end, time_s, actuation_s, buffer)
+        return x, h1 + h2
+
+    def _segment(self, x, t0: float, t1: float, time_s: float, actuation_s: float, buffer):
+        """Integrate from ``t0`` to ``t1`` (s) with the accelerations sent (the last one held
+        after ``time_s``) and the wheel angles commanded ``actuation_s`` earlier."""
+        steps = min(round(max(t1 - t0, 0.0) / self.dt), self.m)
         m = max(self.BUCKET * math.ceil(steps / self.BUCKET), self.BUCKET)
-        tau = pose_time_s + self.dt * np.arange(m + 1)
+        tau = t0 + self.dt * np.arange(m + 1)
         a_sent, _ = buffer.at(np.minimum(tau[:-1], time_s))
         _, d_wheel = buffer.at(tau - actuation_s)
         active = np.arange(m) < steps
-        x = self._run(np.asarray(x_pose, dtype=float), d_wheel, a_sent, active, self._gp())
+        x = self._run(np.asarray(x, dtype=float), d_wheel, a_sent, active, self._gp())
         return np.array(x), steps * self.dt

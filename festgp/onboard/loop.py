@@ -261,6 +261,7 @@ class ControlLoop:
             delta_cmd_rad=self.delta_cmd,
             ax_mps2=ax,
             ay_mps2=ay,
+            yaw_rate_fresh=self.imu is not None,  # v_x comes with the odometry pose
         )
 
     def _why_not_drive(self, now_s: float) -> str | None:

@@ -149,4 +149,6 @@ class Estimator:
             delta_cmd_rad=delta_cmd_rad,
             ax_mps2=ax,
             ay_mps2=ay,
+            vx_fresh=wheels is not None,
+            yaw_rate_fresh=imu is not None,
         )
