@@ -14,6 +14,6 @@ race:
   # delay predictor took the fresh wheel-speed v_x, 0.85 and 0.9 hit 5-44 cones for every controller
   cautions: [0.75, 0.8, 0.825, 0.85, 0.875, 0.9]
   tune_plant: fest18_real
-  rmse_caution: 0.85              # model RMSE on a physics-MPC log at the default caution
+  rmse_caution: 0.85              # model RMSE on a physics-MPC log near the default caution
   laps: 2
 horizons_s: [0.5, 1.0, 2.0]

@@ -30,8 +30,9 @@ constraints:
   friction_long_ratio: 1.0
   power_limit: true
   stop_decel_mps2: 6.0
-reference: {speed_caution: 0.85}   # target speed: 0.85 x the QSS profile within the accel bounds
-                                   # (tracking cost); 0.875 hit cones in the FSG hairpins
+reference: {speed_caution: 0.825}  # target speed: 0.825 x the QSS profile within the accel bounds
+                                    # (tracking cost); FSG, fest18_real, 10 laps x seeds 0-5:
+                                    # 0.825 hit no cone, 0.85 hit 2-4 cones on 2 of the 6 seeds
 solver:
   sqp_iterations: 1
   first_iterations: 8
