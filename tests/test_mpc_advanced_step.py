@@ -1,6 +1,6 @@
-"""The advanced-step feedback: the QP solved ahead for the predicted state, corrected by its x0
-sensitivity when the estimate arrives (festgp.mpc.sensitivity), and solved again when the
-correction leaves the QP's active set."""
+"""The advanced-step feedback: the QP solved ahead for the predicted state, carried to the new
+estimate by a parametric active-set homotopy (festgp.mpc.sensitivity), and solved again when
+that needs more active-set changes than allowed."""
 
 from __future__ import annotations
 
@@ -22,6 +22,8 @@ TIGHT = {
     "piqp_eps_gap": 1e-9,
     "piqp_max_iter": 100,
     "time_budget_ms": 1e5,
+    "advanced_step_tolerance": 1e-7,
+    "advanced_step_release_tolerance": 1e-7,
 }
 
 
@@ -76,30 +78,53 @@ def test_sensitivity_step_is_the_qp_solution_for_the_new_state(setup, params):
     assert res.w[0, IA] == pytest.approx(ocp.jerk_step_mps2, abs=1e-6)
 
 
-@pytest.mark.parametrize("dv, rounds", [(1.0, 1), (3.0, 2)])
-def test_active_set_corrections_reach_the_qp_solution(setup, params, dv, rounds):
+@pytest.mark.parametrize("dv", [1.0, 3.0])
+def test_active_set_changes_reach_the_qp_solution(setup, params, dv):
     """The car 1 or 3 m/s faster than planned: the acceleration-rate row of the first stage is
-    released (and in the second round other rows change), and the corrected plan is the QP's
-    solution for the new state (the first acceleration goes from +4 to +2.7 or -3.5 m/s^2)."""
+    released (and at 3 m/s further rows change), and the plan is the QP's solution for the new
+    state (the first acceleration goes from +4 to +2.7 or -3.5 m/s^2)."""
     ocp, solver, z, w, p = setup
     prepared = solver.prepare(z, w, p, 0.0, params)
     x0 = z[0].copy()
     x0[3] += dv
     res = solver.solve(z, w, p, x0, 0.0, params, prepared=prepared)
-    assert res.status == "advanced step" and res.stats["advanced_step_corrections"] == rounds
+    assert res.status == "advanced step" and res.stats["advanced_step_changes"] >= 1
     ref = _reference(ocp, solver, z, w, p, x0, params)
-    np.testing.assert_allclose(res.w, ref, atol=1e-4)
+    # 1e-3: at 3 m/s the cost is nearly flat along the first accelerations (the two plans'
+    # QP costs agree to 1e-9 while a_0 differs by 2e-4 m/s^2)
+    np.testing.assert_allclose(res.w, ref, atol=1e-3)
     assert ref[0, IA] < ocp.jerk_step_mps2 - 1.0  # the active set did change
 
 
-def test_a_new_active_set_is_left_to_the_qp(setup, params):
-    """1 m to the left in a 0.6 m band: the corrections do not settle, the QP is solved."""
+def _one_metre_left(z):
+    x0 = z[0].copy()
+    x0[0:2] += 1.0 * np.array([-np.sin(z[0, 2]), np.cos(z[0, 2])])
+    return x0
+
+
+def test_the_homotopy_follows_a_new_active_set(setup, params):
+    """1 m to the left in a 0.6 m band: many rows change (track rows and slacks along the
+    horizon), and the homotopy still ends at the QP's solution."""
     ocp, solver, z, w, p = setup
     prepared = solver.prepare(z, w, p, 0.0, params)
-    x0 = z[0].copy()
-    x0[0:2] += 1.0 * np.array([-np.sin(z[0, 2]), np.cos(z[0, 2])])  # 1 m to the left
+    x0 = _one_metre_left(z)
     res = solver.solve(z, w, p, x0, 0.0, params, prepared=prepared)
-    assert res.stats["advanced_step_violation"] > ocp.config.solver.advanced_step_tolerance
+    assert res.status == "advanced step", res.status
+    assert res.stats["advanced_step_changes"] >= 3
+    np.testing.assert_allclose(res.w, _reference(ocp, solver, z, w, p, x0, params), atol=1e-4)
+
+
+def test_too_many_changes_are_left_to_the_qp(setup, params):
+    """With at most 2 active-set changes allowed the same case is not settled: the QP is
+    solved, and the plan is its solution."""
+    ocp, _, z, w, p = setup
+    cfg = ocp.config.replace(solver={"advanced_step_max_changes": 2})
+    solver = RTISolver(OCP.build(cfg, params), params)
+    prepared = solver.prepare(z, w, p, 0.0, params)
+    x0 = _one_metre_left(z)
+    res = solver.solve(z, w, p, x0, 0.0, params, prepared=prepared)
+    assert res.stats["advanced_step_changes"] == 2
+    assert res.stats["advanced_step_violation"] > 1e-3
     assert res.stats.get("advanced_step_rejected") and res.status == "solved"
     np.testing.assert_allclose(res.w, _reference(ocp, solver, z, w, p, x0, params), atol=1e-4)
 

@@ -38,14 +38,13 @@ solver:
   first_iterations: 8
   prepare: true                    # assemble the next QP after the command is out (RTI)
   # Advanced step (festgp/mpc/sensitivity.py): the preparation also solves the QP for the plan's
-  # predicted state; the step corrects that solution for the new estimate by its x0 sensitivity
-  # (plus up to 2 active-set corrections) and solves the QP itself only when those do not settle
-  # it (5-7 % of the steps on FSG). "qp" solves the QP in every step.
+  # predicted state; the step carries that solution to the new estimate by a parametric
+  # active-set homotopy (one back-substitution per change of the active set) and solves the QP
+  # itself only when that needs more than advanced_step_max_changes. "qp": the QP in every step.
   feedback: advanced-step
-  advanced_step_tolerance: 0.01          # row units (m, m/s, 1): a violation that is held
-  advanced_step_release_tolerance: 0.01  # a multiplier below -this: the row is released
-  advanced_step_corrections: 2
-  advanced_step_accept_violation: 0.1    # unsettled corrections within this are still used
+  advanced_step_tolerance: 1.0e-4          # row units (m, m/s, 1): a free row violated by more binds
+  advanced_step_release_tolerance: 1.0e-4  # a working row's multiplier of the wrong sign: released
+  advanced_step_max_changes: 30
   # PIQP (interior point): 12-19 iterations on every QP of an FSG lap, active bounds or not;
   # OSQP needed up to its cap there (1000 ADMM iterations, 25 ms) in the launch and the corners.
   qp_solver: piqp

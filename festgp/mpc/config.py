@@ -100,16 +100,15 @@ class Solver:
     prepare: bool = True  # RTI preparation phase after each command (MPCController.prepare)
     # "qp": solve the QP when the estimate arrives; "advanced-step": solve it in the
     # preparation for the plan's predicted state and correct it by its x0 sensitivity
-    # (festgp.mpc.sensitivity): rows violated by more than advanced_step_tolerance (row units:
-    # m, m/s, 1) are held at their bound and active rows whose multiplier falls below
-    # -advanced_step_release_tolerance (cost units per row unit) released, up to
-    # advanced_step_corrections times. A correction that has not settled by then is used if
-    # no row is violated by more than advanced_step_accept_violation; else the QP is solved.
+    # by a parametric active-set homotopy (festgp.mpc.sensitivity): a free row violated by more
+    # than advanced_step_tolerance (row units: m, m/s, 1) becomes binding, a working row whose
+    # multiplier has the wrong sign by more than advanced_step_release_tolerance (cost units per
+    # row unit) is released; if that needs more than advanced_step_max_changes changes of the
+    # active set, the QP is solved instead.
     feedback: str = "qp"
-    advanced_step_tolerance: float = 0.01
-    advanced_step_release_tolerance: float = 0.01
-    advanced_step_corrections: int = 2
-    advanced_step_accept_violation: float = 0.1
+    advanced_step_tolerance: float = 1e-4
+    advanced_step_release_tolerance: float = 1e-4
+    advanced_step_max_changes: int = 30
     qp_solver: str = "piqp"
     piqp_max_iter: int = 40
     piqp_eps_abs: float = 1e-4
@@ -246,9 +245,8 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "solver.step_regularization": s.step_regularization >= 0,
         "solver.time_budget_ms": s.time_budget_ms > 0,
         "solver.advanced_step_tolerance": s.advanced_step_tolerance >= 0,
-        "solver.advanced_step_corrections": s.advanced_step_corrections >= 0,
+        "solver.advanced_step_max_changes": s.advanced_step_max_changes >= 0,
         "solver.advanced_step_release_tolerance": s.advanced_step_release_tolerance >= 0,
-        "solver.advanced_step_accept_violation": s.advanced_step_accept_violation >= 0,
         "solver.max_plan_slack": s.max_plan_slack > 0,
         "delay.actuation_s": d.actuation_s >= 0,
         "delay.command_index": 0 <= d.command_index < h.steps,

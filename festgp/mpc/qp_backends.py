@@ -181,22 +181,22 @@ class PIQPBackend:
         )
 
     def sensitivity(self):
-        """The x0 sensitivity of the last QP's solution (:class:`KKTSensitivity`, factorised
-        at PIQP's final iterate), and that QP's inequality rows and variable bounds
-        (:meth:`KKTSensitivity.inequalities`) to check a corrected solution against; None if
-        there is no solved QP or it cannot be factorised."""
+        """The last QP's solution, ready to be carried to a new x0 (:class:`KKTSensitivity`,
+        factorised at PIQP's final iterate); None if there is no solved QP or it cannot be
+        factorised."""
         from festgp.mpc.sensitivity import KKTSensitivity
 
         if self._solver is None or self._last is None:
             return None
         if self._sens is None:
-            self._sens = KKTSensitivity(self._p, self._a_eq, self._g, self.st.rows["x0"])
+            bounded = np.concatenate([self._box_vars, self._steer_vars])
+            self._sens = KKTSensitivity(self._p, self._a_eq, self._g, self.st.rows["x0"], bounded)
         p_mat, _, a_eq, _, g, hl, hu, xl, xu = self._last
         if not self._sens.factor(
             p_mat.data, a_eq.data, g.data, hl, hu, xl, xu, self._solver.result
         ):
             return None
-        return self._sens, KKTSensitivity.inequalities(g, hl, hu, xl, xu)
+        return self._sens
 
 
 BACKENDS = {"piqp": PIQPBackend, "osqp": OSQPBackend}

@@ -63,13 +63,11 @@ def _compiled(ocp: OCP, params, sparse: bool):
 
 @dataclass(frozen=True)
 class AdvancedStep:
-    """The prepared QP solved for x0 = z_bar_0, with its x0 sensitivity (advanced step)."""
+    """The prepared QP solved for x0 = z_bar_0, ready to be carried to the new x0."""
 
     x: np.ndarray  # the QP's solution
     sensitivity: object  # festgp.mpc.sensitivity.KKTSensitivity, factorised for this QP
-    check: tuple  # (M, lo, hi): the QP's inequality rows and variable bounds
     generation: int  # the solver's preparation count when it was factorised
-    version: int  # the sensitivity's factorisation count then
     qp_iterations: int
 
 
@@ -152,37 +150,27 @@ class RTISolver:
             if res.status == "solved" and within and np.all(np.isfinite(res.x)):
                 sens = self.qp.sensitivity()
                 if sens is not None:
-                    advanced = AdvancedStep(
-                        np.array(res.x),
-                        sens[0],
-                        sens[1],
-                        self._generation,
-                        sens[0].version,
-                        res.iterations,
-                    )
+                    advanced = AdvancedStep(np.array(res.x), sens, self._generation, res.iterations)
         return PreparedQP(arrays, float(info["cost"]), advanced)
 
     def _advanced_step(self, prepared: PreparedQP, d_x0: np.ndarray):
-        """The prepared solution corrected for the x0 change ``d_x0``
-        (:meth:`KKTSensitivity.corrected`), the worst violation of the QP's inequality rows
-        and bounds left, the correction rounds, and whether it is the QP's solution to the
-        configured tolerances; None if stale."""
+        """The prepared solution carried to the x0 change ``d_x0``
+        (:meth:`KKTSensitivity.corrected`): (x or None, the worst violation of the QP's rows
+        and bounds, active-set changes, whether x is the QP's solution). A preparation that a
+        later one replaced has lost its factorisation (None)."""
         adv = prepared.advanced
-        stale = adv.generation != self._generation or adv.sensitivity.version != adv.version
-        if stale:
+        if adv.generation != self._generation:
             return None, math.inf, 0, False
         c = self.ocp.config.solver
-        x, viol, rounds, accurate = adv.sensitivity.corrected(
-            adv.x,
+        x, viol, changes, exact = adv.sensitivity.corrected(
             d_x0,
-            adv.check,
             c.advanced_step_tolerance,
             c.advanced_step_release_tolerance,
-            c.advanced_step_corrections,
+            c.advanced_step_max_changes,
         )
-        if not np.all(np.isfinite(x)):
-            return None, math.inf, rounds, False
-        return x, viol, rounds, accurate
+        if x is None or not np.all(np.isfinite(x)):
+            return None, math.inf, changes, False
+        return x, viol, changes, exact
 
     def solve(
         self,
@@ -213,13 +201,12 @@ class RTISolver:
         stats = {}
         for it in range(1, iterations + 1):
             if it == 1 and prepared is not None and prepared.advanced is not None:
-                x_adv, viol, rounds, accurate = self._advanced_step(prepared, x0 - z[0])
+                x_adv, viol, changes, exact = self._advanced_step(prepared, x0 - z[0])
                 stats["advanced_step_violation"] = viol
-                stats["advanced_step_corrections"] = rounds
-                usable = viol <= scfg.advanced_step_accept_violation
-                if x_adv is not None and (accurate or usable):
+                stats["advanced_step_changes"] = changes
+                if exact:
                     adv = prepared.advanced
-                    status = "advanced step" if accurate else "advanced step (unsettled)"
+                    status = "advanced step"
                     ok, prim, cost = True, 0.0, prepared.cost
                     qp_iters += adv.qp_iterations
                     dz, dw = self.structure.split(x_adv)

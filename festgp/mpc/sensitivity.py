@@ -1,24 +1,32 @@
-"""Sensitivity of the RTI QP's solution to the initial state, for the advanced-step feedback.
+"""The RTI QP re-solved for a new initial state by a parametric active-set homotopy, for the
+advanced-step feedback.
 
 The QP of :mod:`festgp.mpc.qp` depends on the new state estimate x0 only through its first
 equality rows (``dz_0 = x0 - z_bar_0``), so it can be solved in the preparation phase for the
 predicted x0 (the shifted plan's first state) and corrected when the estimate arrives: the
 advanced-step NMPC of Zavala and Biegler ("The advanced-step NMPC controller: optimality,
-stability and robustness", Automatica 45, 2009), with the parametric sensitivity of an
-interior-point solution (Fiacco, "Sensitivity analysis for nonlinear programming using penalty
-methods", Math. Programming 10, 1976). At PIQP's solution (x, y, z, s) the perturbed optimality
-conditions of ``min 1/2 x'Px + c'x  s.t.  Ax = b, h_l <= Gx <= h_u, x_l <= x <= x_u``, with the
-complementarity products z s held at their barrier values, give
+stability and robustness", Automatica 45, 2009). The correction here is exact for the QP: the
+parametric active-set homotopy of qpOASES (Ferreau, Bock and Diehl, "An online active set
+strategy to overcome the limitations of explicit MPC", IJRNC 18, 2008; Best, "An algorithm for
+the solution of the parametric quadratic programming problem", 1996) from the prepared x0 to
+the new one, with each active-set change made by bordering one factorised KKT matrix (the Schur
+complement method of Bartlett and Biegler, "QPSchur: a dual, active-set, Schur-complement method
+for large-scale and structured convex quadratic programming", Optim. Eng. 7, 2006).
 
-    [ P + G' D G + D_b   A' ] [ dx ]   [ 0  ]
-    [ A                  0  ] [ dy ] = [ db ],   D = z_l / s_l + z_u / s_u  (per row),
+The QP is ``min 1/2 x'Px + c'x  s.t.  Ax = b, lo <= Mx <= hi``, M the inequality rows G and the
+variable bounds (identity rows). At the prepared solution x* (PIQP's), the rows whose barrier
+ratio z/s exceeds 1 form the working set W0, and
 
-D_b likewise for the variable bounds; db is non-zero in the x0 rows only. Active rows carry large
-weights (held), inactive ones vanishing ones. The step is exact for the QP while the active set
-does not change; :meth:`KKTSensitivity.corrected` detects and corrects a change (a refactorisation
-there counts as a new factorisation, so a prepared step is used once). The KKT matrix keeps one
-sparsity pattern, so it is refilled by index maps (one ``bincount``) and refactorised with QDLDL
-(Stellato et al., the LDL' of OSQP) without a new symbolic analysis.
+    K0 = [ P   A'    M'   ]      rows of M outside W0: zero entries, -1 on the diagonal
+         [ A   -e    0    ]      (their multiplier decoupled at 0); rows in W0: their entries,
+         [ M   0    -e|-1 ]      -e on the diagonal (e a small regularisation)
+
+is factorised once per preparation (QDLDL, the LDL' of OSQP (Stellato et al.), on a pattern
+fixed at set-up, so without a new symbolic analysis). Holding a free row i at a bound borders K0
+with the column (m_i; 0; 0); releasing a row j of W0 borders it with the unit vector of its
+multiplier, pinned at zero (QPSchur's deletion). Each change costs one back-substitution and a
+small dense solve; the homotopy moves to the first row that becomes binding or multiplier that
+changes sign, changes the working set there, and continues until the new x0 is reached.
 """
 
 from __future__ import annotations
@@ -27,10 +35,13 @@ import math
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg import lapack
 
-KKT_REG = 1e-9  # -reg I on the equality block (quasi-definite, as OSQP's KKT)
+# -e on the equality and working-row diagonal (quasi-definite, as OSQP's KKT). It moves the
+# solution by about e x the multipliers (1e-9 gave 6e-4 on a plan, 1e-12 6e-7); below 1e-12 the
+# factorisation's rounding grows instead (tests/test_mpc_advanced_step.py cases).
+KKT_REG = 1e-12
 MIN_SLACK = 1e-12
-MAX_HELD = 24  # rows held through the Schur complement (one back-substitution each)
 
 
 def _positions(mat: sp.csc_matrix, rows, cols) -> np.ndarray:
@@ -44,92 +55,110 @@ def _positions(mat: sp.csc_matrix, rows, cols) -> np.ndarray:
     return pos
 
 
+def _coo_of_csc(mat: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
+    """(row, col) of each entry of a CSC matrix, in its data order."""
+    return mat.indices.copy(), np.repeat(np.arange(mat.shape[1]), np.diff(mat.indptr))
+
+
 class KKTSensitivity:
-    """d(solution)/d(x0 rows) of the PIQP-split QP (module docstring), refactorised per QP.
+    """The prepared QP's solution carried to a new x0 (module docstring).
 
     ``p_pattern``: upper triangle of P (CSC, the data order of ``px``); ``a_eq``, ``g``: the
     equality and inequality matrices (CSC, sorted: their data order is the caller's);
-    ``x0_rows``: the rows of ``a_eq`` that hold x0.
+    ``x0_rows``: the rows of ``a_eq`` that hold x0; ``bounded``: the variables that may have
+    finite bounds (a QP with another finite bound is not factorised).
     """
 
-    def __init__(self, p_pattern: sp.csc_matrix, a_eq: sp.csc_matrix, g: sp.csc_matrix, x0_rows):
+    def __init__(self, p_pattern, a_eq: sp.csc_matrix, g: sp.csc_matrix, x0_rows, bounded):
         import qdldl
 
         self._qdldl = qdldl
-        n, m = p_pattern.shape[0], a_eq.shape[0]
-        self.n, self.m = n, m
+        n, m, mg = p_pattern.shape[0], a_eq.shape[0], g.shape[0]
+        self.bounded = np.unique(np.asarray(bounded, dtype=np.int64))
+        nb = len(self.bounded)
+        self.n, self.m, self.mg = n, m, mg
+        self.rows = mg + nb  # rows of M: G, then one per bounded variable
         self.x0_rows = np.arange(*x0_rows) if isinstance(x0_rows, tuple) else np.asarray(x0_rows)
         p_coo = sp.csc_matrix(p_pattern).tocoo()  # storage order: the order of px
         if np.any(p_coo.row > p_coo.col):
             raise ValueError("p_pattern must be the upper triangle of P")
-        # Each row of G with its columns and the index of each entry in g's (CSC) data.
-        tagged = sp.csc_matrix((np.arange(1.0, g.nnz + 1), g.indices, g.indptr), g.shape)
-        by_row = tagged.tocsr()
-        by_row.sort_indices()
-        pi, pj, pa, pb, prow = [], [], [], [], []
-        for r in range(g.shape[0]):  # pairs i <= j of a row's entries: (i, j) of G' D G
-            lo, hi = by_row.indptr[r], by_row.indptr[r + 1]
-            cols, idx = by_row.indices[lo:hi], by_row.data[lo:hi].astype(np.int64) - 1
-            a, b = np.triu_indices(len(cols))
-            pi.append(cols[a])
-            pj.append(cols[b])
-            pa.append(idx[a])
-            pb.append(idx[b])
-            prow.append(np.full(len(a), r))
-        pi, pj = np.concatenate(pi), np.concatenate(pj)
-        self._pa, self._pb = np.concatenate(pa), np.concatenate(pb)
-        self._prow = np.concatenate(prow)
-        a_coo = a_eq.tocoo()
-        # The pattern of the upper-triangular KKT matrix.
-        rows = np.concatenate([p_coo.row, pi, np.arange(n), a_coo.col, n + np.arange(m)])
-        cols = np.concatenate([p_coo.col, pj, np.arange(n), n + a_coo.row, n + np.arange(m)])
-        pattern = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=(n + m, n + m))
+        a_r, a_c = _coo_of_csc(a_eq)
+        g_r, g_c = _coo_of_csc(g)
+        self._g_row = g_r
+        lam0 = n + m  # first multiplier of M's rows
+        idx, rows_m = np.arange(n), np.arange(self.rows)
+        rows = np.concatenate(
+            [p_coo.row, idx, a_c, g_c, self.bounded, n + np.arange(m), lam0 + rows_m]
+        )
+        cols = np.concatenate(
+            [
+                p_coo.col,
+                idx,
+                n + a_r,
+                lam0 + g_r,
+                lam0 + mg + np.arange(nb),
+                n + np.arange(m),
+                lam0 + rows_m,
+            ]
+        )
+        size = n + m + self.rows
+        pattern = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=(size, size))
         pattern.sum_duplicates()
         pattern.sort_indices()
         self._kkt = pattern
-        self._pos_p = _positions(pattern, p_coo.row, p_coo.col)
-        self._pos_gg = _positions(pattern, pi, pj)
-        self._pos_diag = _positions(pattern, np.arange(n), np.arange(n))
-        # A_eq's entries in its CSC data order (the caller's), at (col, n + row).
-        a_rows = np.repeat(np.arange(a_eq.shape[1]), np.diff(a_eq.indptr))
-        self._pos_a = _positions(pattern, a_rows, n + a_eq.indices)
-        self._pos_reg = _positions(pattern, n + np.arange(m), n + np.arange(m))
-        self._pos = np.concatenate(
-            [self._pos_p, self._pos_gg, self._pos_diag, self._pos_a, self._pos_reg]
-        )
-        self._reg = np.full(m, -KKT_REG)
+        self._pos = _positions(pattern, rows, cols)
+        # M = [G; I_bounded] by rows, for the ratio test's products
+        m_r = np.concatenate([g_r, mg + np.arange(nb)])
+        m_c = np.concatenate([g_c, self.bounded])
+        order = np.lexsort((m_c, m_r))
+        self._m_order = order
+        self._m = sp.csr_matrix((np.ones(len(order)), (m_r[order], m_c[order])), (self.rows, n))
+        self._m.sort_indices()
+        if self._m.nnz != len(order):
+            raise AssertionError("duplicate entries in G")
+        self._unbounded = np.setdiff1d(idx, self.bounded)
         self._solver = None
-        self._rhs = np.zeros(n + m)
-        self.version = 0  # counts factorisations: a step is only valid for its own
-
-    @staticmethod
-    def _weights(z, s, bound) -> np.ndarray:
-        """z / s of the finite bounds (0 for an infinite bound: that row has no barrier)."""
-        z, s = np.asarray(z), np.asarray(s)
-        return np.where(np.isfinite(bound), z / np.maximum(s, MIN_SLACK), 0.0)
+        self.factorised = False
 
     def factor(self, px, a_eq_data, g_data, h_l, h_u, x_l, x_u, result) -> bool:
-        """Refill and factorise the KKT matrix at PIQP's ``result``; False if not finite."""
-        self._data = (np.asarray(px), np.asarray(a_eq_data), np.asarray(g_data))
-        bounds_l, bounds_u = np.concatenate([h_l, x_l]), np.concatenate([h_u, x_u])
-        self._zl = np.concatenate([result.z_l, result.z_bl])
-        self._zu = np.concatenate([result.z_u, result.z_bu])
-        self._wl = self._weights(self._zl, np.concatenate([result.s_l, result.s_bl]), bounds_l)
-        self._wu = self._weights(self._zu, np.concatenate([result.s_u, result.s_bu]), bounds_u)
-        return self._refactor(np.zeros(len(self._wl), dtype=bool))
-
-    def _refactor(self, released: np.ndarray) -> bool:
-        """Factorise with the barrier weights of the ``released`` rows (of G, then the bounds)
-        set to zero."""
-        px, a_data, g_data = self._data
-        w = np.where(released, 0.0, self._wl + self._wu)
-        ng = len(w) - self.n
-        gg = g_data[self._pa] * g_data[self._pb] * w[:ng][self._prow]
-        vals = np.concatenate([px, gg, w[ng:], a_data, self._reg])
-        self.version += 1
-        if not np.all(np.isfinite(vals)):
-            self._solver = None
+        """Classify the rows of PIQP's ``result`` (the solved QP with these data), and factorise
+        K0 (module docstring); False if that is not possible."""
+        self.factorised = False
+        n, m, b = self.n, self.m, self.bounded
+        x_l, x_u = np.asarray(x_l), np.asarray(x_u)
+        u = self._unbounded
+        if np.any(np.isfinite(x_l[u])) or np.any(np.isfinite(x_u[u])):
+            return False  # a bound outside the pattern
+        lo, hi = np.concatenate([h_l, x_l[b]]), np.concatenate([h_u, x_u[b]])
+        z_l = np.concatenate([result.z_l, np.asarray(result.z_bl)[b]])
+        z_u = np.concatenate([result.z_u, np.asarray(result.z_bu)[b]])
+        s_l = np.maximum(np.concatenate([result.s_l, np.asarray(result.s_bl)[b]]), MIN_SLACK)
+        s_u = np.maximum(np.concatenate([result.s_u, np.asarray(result.s_bu)[b]]), MIN_SLACK)
+        fin_l, fin_u = np.isfinite(lo), np.isfinite(hi)
+        w_l = np.where(fin_l, z_l / s_l, 0.0)
+        w_u = np.where(fin_u, z_u / s_u, 0.0)
+        active = (w_l > 1.0) | (w_u > 1.0)
+        upper = w_u >= w_l  # the side an active row sits at
+        x = np.array(result.x, dtype=float)
+        lam = np.where(fin_u, z_u, 0.0) - np.where(fin_l, z_l, 0.0)
+        g_vals = np.asarray(g_data, dtype=float)
+        if not all(np.all(np.isfinite(v)) for v in (px, a_eq_data, g_vals, x, lam)):
             return False
+        self._m.data = np.concatenate([g_vals, np.ones(len(b))])[self._m_order]
+        mx = self._m @ x
+        bound = np.where(upper, hi, lo)
+        act_g = active[: self.mg]
+        vals = np.concatenate(
+            [
+                np.asarray(px, dtype=float),
+                np.zeros(n),
+                np.asarray(a_eq_data, dtype=float),
+                np.where(act_g[self._g_row], g_vals, 0.0),
+                active[self.mg :].astype(float),
+                np.full(m, -KKT_REG),
+                np.where(active, -KKT_REG, -1.0),
+            ]
+        )
         kkt = self._kkt
         kkt.data = np.bincount(self._pos, weights=vals, minlength=kkt.nnz)
         try:
@@ -140,100 +169,152 @@ class KKTSensitivity:
         except (ValueError, RuntimeError):
             self._solver = None
             return False
+        # The constant right-hand side: the working rows exactly at their bounds, and the force
+        # of the free rows' (small, interior-point) multipliers, which K0 sets to zero.
+        rhs = np.zeros(kkt.shape[0])
+        rhs[:n] = self._m.T @ np.where(active, 0.0, lam)
+        rhs[n + m :] = np.where(active, bound - mx, 0.0)
+        self._rhs_c = rhs
+        self._x, self._mx, self._lo, self._hi = x, mx, lo, hi
+        self._active, self._upper = active, upper
+        self._lam = np.where(active, lam, 0.0)
+        self._fixed = lo == hi  # equality rows are never released
+        self.factorised = True
         return True
 
-    def step(self, d_x0: np.ndarray, force=None) -> np.ndarray:
-        """dx for a change ``d_x0`` of the x0 rows' right-hand side (after :meth:`factor`);
-        ``force``: the stationarity residual the step must cancel (n,), e.g. the multipliers
-        of released rows, which drop to zero."""
-        rhs = self._rhs
-        rhs[:] = 0.0
-        rhs[self.n + self.x0_rows] = d_x0
-        if force is not None:
-            rhs[: self.n] = force
-        return self._solver.solve(rhs)[: self.n]
+    def _column(self, hold: bool, r: int) -> np.ndarray:
+        """K0^-1 times the bordering column of row ``r``: (m_r; 0; e_r) to hold it (its
+        multiplier, decoupled in K0, then equals the bordering variable), the unit vector
+        e_r of its multiplier to release it."""
+        rhs = np.zeros(self._kkt.shape[0])
+        if hold:
+            lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
+            rhs[self._m.indices[lo:hi]] = self._m.data[lo:hi]
+        rhs[self.n + self.m + r] = 1.0
+        return self._solver.solve(rhs)
 
-    def corrected(self, x_ref, d_x0, check, tol: float, release_tol: float, max_rounds: int):
-        """The QP's solution for the x0 change ``d_x0``, from the solution ``x_ref`` it was
-        factorised at: the sensitivity step, then up to ``max_rounds`` active-set corrections.
-        A correction holds every row of ``check = (M, lo, hi)`` (the QP's inequality rows and
-        variable bounds) violated by more than ``tol`` at its bound, through the Schur
-        complement of the factorised KKT system (as sIPOPT does for active-set changes:
-        Pirnay, Lopez-Negrete and Biegler, "Optimal sensitivity based on IPOPT", Math. Prog.
-        Comp. 4, 2012), and releases every active row whose multiplier the step drives below
-        ``-release_tol`` (its barrier weight dropped: one refactorisation). Returns (x, the
-        worst violation left (inf when more than ``MAX_HELD`` rows change), rounds used,
-        whether x is the QP's solution to those tolerances)."""
-        m_rows, lo, hi = check
-        released = np.zeros(m_rows.shape[0], dtype=bool)
-        held: dict[int, bool] = {}  # row -> held at its upper bound (else its lower one)
-        mx_ref = m_rows @ x_ref
-        base = self.step(d_x0)
-        dx, nu = base, np.zeros(0)
-        rounds = 0
-        while True:
-            dmx = m_rows @ dx
-            mx = mx_ref + dmx
-            viol = np.maximum(np.maximum(lo - mx, mx - hi), 0.0)
-            worst = float(viol.max())
-            if not math.isfinite(worst):
-                return x_ref + dx, math.inf, rounds, False
-            # linearised complementarity: z_l' = z_l - (z_l/s_l) d(Mx), z_u' = z_u + (z_u/s_u) d(Mx)
-            z_l = np.where(released, 0.0, self._zl - self._wl * dmx)
-            z_u = np.where(released, 0.0, self._zu + self._wu * dmx)
-            if held:
-                idx = np.fromiter(held, dtype=np.int64, count=len(held))
-                upper = np.fromiter(held.values(), dtype=bool, count=len(held))
-                z_u[idx[upper]] += nu[upper]  # a held row's multiplier: nu >= 0 at an upper bound
-                z_l[idx[~upper]] -= nu[~upper]
-            release = (z_l < -release_tol) | (z_u < -release_tol)
-            accurate = worst <= tol and not release.any()
-            if accurate or rounds == max_rounds:
-                break
-            violated = np.nonzero(viol > tol)[0]
-            if len(violated) + len(held) > MAX_HELD:  # a new active set, not a correction
-                worst = math.inf
-                break
-            rounds += 1
-            changed = False
-            for r in np.nonzero(release)[0]:  # a held row leaves the held set; an active row
-                if held.pop(int(r), None) is None and not released[r]:  # loses its weight
-                    released[r] = changed = True
-            for r in violated:
-                held[int(r)] = bool(mx[r] > hi[r])
-            if changed:
-                if not self._refactor(released):
-                    return x_ref + dx, math.inf, rounds, False
-                # the released rows' multipliers drop to zero: their force moves to the rhs
-                z_net = np.where(released, self._zu - self._zl, 0.0)
-                base = self.step(d_x0, m_rows.T @ z_net)
-            if held:
-                idx = np.fromiter(held, dtype=np.int64, count=len(held))
-                upper = np.fromiter(held.values(), dtype=bool, count=len(held))
-                rows = m_rows[idx]
-                target = np.where(upper, hi[idx], lo[idx]) - mx_ref[idx]
-                dx, nu = self._with_rows(base, rows, target)
-            else:
-                dx, nu = base, np.zeros(0)
-        return x_ref + dx, worst, rounds, accurate
+    def _border_dot(self, hold: bool, r: int, vecs: np.ndarray):
+        """The bordering column of row ``r`` (see :meth:`_column`) times ``vecs``."""
+        lam = vecs[self.n + self.m + r]
+        if hold:
+            lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
+            return self._m.data[lo:hi] @ vecs[self._m.indices[lo:hi]] + lam
+        return lam
 
-    def _with_rows(self, base, rows: sp.csr_matrix, t) -> np.ndarray:
-        """The step ``base`` with ``rows @ dx = t`` added as equalities (Schur complement),
-        and their multipliers."""
-        n = self.n
-        cols = rows.toarray()
-        u = np.empty((n, len(t)))
-        rhs = self._rhs
-        for j in range(len(t)):  # one back-substitution per held row (tens of microseconds)
-            rhs[:] = 0.0
-            rhs[:n] = cols[j]
-            u[:, j] = self._solver.solve(rhs)[:n]
-        schur = cols @ u
-        nu = np.linalg.lstsq(schur, cols @ base - t, rcond=1e-10)[0]
-        return base - u @ nu, nu
+    def corrected(self, d_x0: np.ndarray, tol: float, release_tol: float, max_changes: int):
+        """The QP's solution for the x0 change ``d_x0`` (module docstring): follows the
+        homotopy, changing the working set at most ``max_changes`` times. A free row counts
+        as violated beyond ``tol`` (row units), a working row's multiplier as of the wrong
+        sign beyond ``release_tol``. Returns (x, the worst violation of the QP's rows and
+        bounds at x, active-set changes made, whether x is the QP's solution); x is None when
+        nothing is factorised."""
+        if not self.factorised:
+            return None, math.inf, 0, False
+        n, lam0, rows = self.n, self.n + self.m, self.rows
+        rhs = self._rhs_c.copy()
+        rhs[n + self.x0_rows] += d_x0
+        v0 = self._solver.solve(rhs)
+        lo, hi = self._lo, self._hi
+        lo_t, hi_t = lo - tol, hi + tol
+        # (M x, multipliers) at this working set's end before bordering, and per column
+        mxl_v0 = np.concatenate([self._mx + self._m @ v0[:n], self._lam + v0[lam0:]])
+        cap = max_changes + 1
+        # The bordering columns (row, hold?): K0^-1 of each (u), (M u_x, u_lambda), and their
+        # Schur complement (module docstring; a hold column's diagonal is offset by its -1).
+        u_all = np.empty((n, cap), order="F")
+        e_all = np.empty((2 * rows, cap), order="F")
+        schur = np.empty((cap, cap), order="F")
+        c_v0, target = np.empty(cap), np.empty(cap)
+        cols: list = []  # (row, hold)
+        free = ~self._active  # rows outside the working set
+        movable = self._active & ~self._fixed  # working rows that may be released
+        sign = np.where(self._upper, 1.0, -1.0)  # multiplier sign of a working row's side
+        held = np.zeros(rows, dtype=bool)
+        mxl_c = np.concatenate([self._mx, self._lam])  # the homotopy's current point
+        changes = 0
 
-    @staticmethod
-    def inequalities(g, h_l, h_u, x_l, x_u) -> tuple:
-        """``(M, lo, hi)``: the rows of G and the variable bounds as one row set (CSR)."""
-        m_rows = sp.vstack([g, sp.eye(g.shape[1], format="csr")], format="csr")
-        return m_rows, np.concatenate([h_l, x_l]), np.concatenate([h_u, x_u])
+        def add(r: int, hold: bool, t: float) -> None:
+            k = len(cols)
+            u = self._column(hold, r)
+            u_all[:, k] = u[:n]
+            e_all[:rows, k] = self._m @ u[:n]
+            e_all[rows:, k] = u[lam0:]
+            row = e_all[rows + r, : k + 1].copy()  # this column against all: c_r' u_j
+            if hold:
+                lo_r, hi_r = self._m.indptr[r], self._m.indptr[r + 1]
+                row += self._m.data[lo_r:hi_r] @ u_all[self._m.indices[lo_r:hi_r], : k + 1]
+            schur[k, : k + 1] = row
+            schur[: k + 1, k] = row
+            if hold:
+                schur[k, k] += 1.0
+            c_v0[k], target[k] = self._border_dot(hold, r, v0), t
+            cols.append((r, hold))
+
+        def remove(r: int, hold: bool) -> None:
+            i, last = cols.index((r, hold)), len(cols) - 1
+            if i != last:  # the last column takes its place
+                u_all[:, i], e_all[:, i] = u_all[:, last], e_all[:, last]
+                c_v0[i], target[i] = c_v0[last], target[last]
+                schur[i, :last] = schur[last, :last]
+                schur[:last, i] = schur[:last, last]
+                schur[i, i] = schur[last, last]
+                cols[i] = cols[last]
+            cols.pop()
+
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            while True:
+                k = len(cols)
+                if k:
+                    *_, zeta, info = lapack.dgesv(schur[:k, :k], c_v0[:k] - target[:k])
+                    if info != 0:
+                        s_k = schur[:k, :k]
+                        zeta = np.linalg.lstsq(s_k, c_v0[:k] - target[:k], rcond=1e-12)[0]
+                    mxl_e = mxl_v0 - e_all[:, :k] @ zeta
+                else:
+                    zeta, mxl_e = None, mxl_v0
+                mx_e, lam_e = mxl_e[:rows], mxl_e[rows:]
+                ip = np.nonzero(free & ((mx_e < lo_t) | (mx_e > hi_t)))[0]
+                idl = np.nonzero(movable & (sign * lam_e < -release_tol))[0]
+                settled = len(ip) == 0 and len(idl) == 0
+                if settled or changes >= max_changes:
+                    dx = v0[:n] if zeta is None else v0[:n] - u_all[:, :k] @ zeta
+                    viol = np.maximum(np.maximum(lo - mx_e, mx_e - hi), 0.0)
+                    worst = float(np.max(viol[free], initial=0.0))
+                    ok = settled and math.isfinite(worst) and bool(np.isfinite(dx).all())
+                    return self._x + dx, worst, changes, ok
+                # ratio test from the current point to this working set's end: the first row
+                # to reach its bound (primal) or multiplier to reach zero (dual), both as
+                # num / den with den > 0 (a row already past it: 0)
+                up_p = mx_e[ip] > hi[ip]
+                s_p = np.where(up_p, 1.0, -1.0)
+                num_p = s_p * (np.where(up_p, hi[ip], lo[ip]) - mxl_c[ip])
+                den_p = s_p * (mx_e[ip] - mxl_c[ip])
+                s_d = sign[idl]
+                lam_c = mxl_c[rows + idl]
+                num = np.concatenate([num_p, s_d * lam_c])
+                den = np.concatenate([den_p, s_d * (lam_c - lam_e[idl])])
+                tau = np.maximum(num, 0.0) / np.maximum(den, 1e-300)
+                j = int(np.argmin(tau))
+                t = min(float(tau[j]), 1.0)
+                if not math.isfinite(t):
+                    return self._x + v0[:n], math.inf, changes, False
+                mxl_c += t * (mxl_e - mxl_c)
+                changes += 1
+                if j < len(ip):  # a free row becomes binding at the bound it crosses
+                    r, up = int(ip[j]), bool(up_p[j])
+                    if self._active[r] and up == self._upper[r] and (r, False) in cols:
+                        remove(r, False)  # back into W0: its K0 row holds that bound
+                    else:
+                        held[r] = True
+                        add(r, True, (hi[r] if up else lo[r]) - self._mx[r])
+                    free[r], movable[r] = False, not self._fixed[r]
+                    sign[r] = 1.0 if up else -1.0
+                else:  # a working row's multiplier reaches zero: it leaves the working set
+                    r = int(idl[j - len(ip)])
+                    if held[r]:
+                        held[r] = False
+                        remove(r, True)
+                    else:
+                        add(r, False, -self._lam[r])
+                    free[r], movable[r] = True, False
+                mxl_c[rows + r] = 0.0
