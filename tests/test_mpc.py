@@ -453,6 +453,27 @@ def test_mpc_completes_a_lap_on_the_realistic_plant(params, track, real_plant):
     assert events["prepared_steps"] > 0.9 * events["steps"] and s["prepare_time_ms"]["median"] > 0
 
 
+def test_a_standing_start_keeps_its_plan(params, shared_tracks, real_plant):
+    """The first 3 s from rest on FSG: the plan is never started over and every prepared step
+    is carried to the estimate by the advanced step. The first guess runs at the speeds the car
+    can reach (from rest at accel_max up to the target speed); a guess at 1 m/s stayed metres
+    short of the car, its QPs left the track in their tail, and the launch plan was started
+    over 7 times (each a QP solved in the step)."""
+    fsg = load_track(shared_tracks / "fssim" / "FSG.yaml")
+    c = MPCController(params)
+    res = run_closed_loop(fsg, c, real_plant, laps=1, max_time_s=3.0)
+    events = res.summary["controller_stats"]["events"]
+    assert events["steps"] >= 55
+    assert events.get("plan_reset", 0) == 0
+    assert events.get("status: advanced step", 0) == events["prepared_steps"] == events["steps"] - 1
+    z, w = c._initial_guess(np.zeros(7), 0.0)  # at rest
+    v = z[1:, 3]
+    a_max = c.config.constraints.accel_max_mps2
+    assert np.all(np.diff(v) <= a_max * c.ocp.dt + 1e-9) and v[-1] > 10.0
+    assert np.all(v <= np.maximum(c.speed.profile(z[1:, 7]), 1.0) + 1e-9)
+    np.testing.assert_allclose(np.diff(z[:, 7]), c.ocp.dt * w[:, IVS])  # spaced by its speed
+
+
 def test_delay_compensation_reduces_tracking_error(params, track, real_plant):
     """Same plant (150 ms steering dead time, 100 ms SLAM latency), 15 s of driving."""
     errs = {}

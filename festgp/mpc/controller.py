@@ -187,9 +187,19 @@ class MPCController:
         return float(s + track.length * round((self.s_abs - s) / track.length))
 
     def _initial_guess(self, x0: np.ndarray, s0: float):
+        """A plan along the centre line at the speed the car can reach: from its speed (at
+        least 1 m/s) up by ``accel_max`` towards the target speed, and never above it (a plan
+        at the current speed stays metres short of where the car will be at a launch, and the
+        QP linearised there left the track in its tail)."""
         n, dt = self.ocp.n, self.ocp.dt
-        v = max(float(x0[IVX]), 1.0)
-        s = s0 + v * dt * np.arange(n + 1)
+        a_max = self.config.constraints.accel_max_mps2
+        v = np.empty(n + 1)
+        s = np.empty(n + 1)
+        v[0], s[0] = max(float(x0[IVX]), 1.0), s0
+        for k in range(n):  # only when a plan is started: 40 scalar steps
+            s[k + 1] = s[k] + dt * v[k]
+            v_tgt = float(self._v_target(np.array([s[k + 1]]))[0])
+            v[k + 1] = max(min(v[k] + a_max * dt, v_tgt), 1.0)
         if not self.track.closed:
             s = np.minimum(s, self.track.length)
         smp = self.track.interpolate(s)
@@ -201,7 +211,8 @@ class MPCController:
         z[:, IS] = s
         z[0, :7] = x0
         w = np.zeros((n, NW))
-        w[:, IVS] = v
+        w[:, IVS] = v[:-1]
+        w[:, IA] = np.clip(np.diff(v) / dt, self.ocp.w_lower[IA], self.ocp.w_upper[IA])
         return z, w
 
     def _shifted(self):
