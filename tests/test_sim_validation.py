@@ -113,10 +113,13 @@ def test_measured_steering_ramp_matches_a_continuous_rack(real_bag, params):
     measured angles predicts the yaw rate far better than holding each one over the grid period
     (measured 1 s RMSE 0.040 vs 0.056 rad/s, v_y 0.030 vs 0.040 m/s)."""
     kw = {"reference": "ground_truth", "horizons_s": (1.0,)}
+    log = validation.load_dataset(real_bag, 20.0)  # one read for both (a LogDataset is taken)
     hold, ramp = (
-        validate_bag(real_bag, params, steering=m, **kw).rmse["dynamic"][1.0]
+        validate_bag(log, params, steering=m, **kw).rmse["dynamic"][1.0]
         for m in ("measured", "measured-ramp")
     )
+    again = validate_bag(real_bag, params, steering="measured-ramp", **kw).rmse["dynamic"][1.0]
+    assert again == ramp  # the same numbers from the bag's path
     assert ramp["r_rmse_radps"] < 0.8 * hold["r_rmse_radps"]
     assert ramp["vy_rmse_mps"] < 0.9 * hold["vy_rmse_mps"]
     assert ramp["pos_rmse_m"] < hold["pos_rmse_m"]
@@ -165,3 +168,5 @@ def test_clear_errors(ideal_bag, params, tmp_path):
         validate_bag(ideal_bag, params, reference="gps")
     with pytest.raises(ValueError, match="unknown steering"):
         validate_bag(ideal_bag, params, steering="torque")
+    with pytest.raises(ValueError, match="loaded at 20 Hz, not rate_hz=10"):
+        validate_bag(validation.load_dataset(ideal_bag, 20.0), params, rate_hz=10.0)

@@ -202,6 +202,7 @@ def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
     both references of :data:`RMSE_REFERENCES`; the measured steering ramps between samples
     (``steering="measured-ramp"``, as the rack moves and as the GP's training pairs do)."""
     from festgp.gp import load_gp
+    from festgp.logs import load_dataset
     from festgp.physics.params import load_car
     from festgp.sim.validation import validate_bag
 
@@ -215,10 +216,11 @@ def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
             plant="fest18_real", seed=0, car=str(car), out=str(folder), record=True,
         )  # fmt: skip
         rows[track] = {}
+        log = load_dataset(r["bag"])  # read once for the four validations
         for ref in RMSE_REFERENCES:
             kw = dict(reference=ref, steering="measured-ramp", horizons_s=cfg.horizons_s)
-            fitted = validate_bag(r["bag"], fitted_params, gp=pred, **kw)
-            nominal = validate_bag(r["bag"], nominal_params, **kw)
+            fitted = validate_bag(log, fitted_params, gp=pred, **kw)
+            nominal = validate_bag(log, nominal_params, **kw)
             fitted.to_json(folder / f"validation_{ref}.json")
             rows[track][ref] = {
                 "nominal": _rmse_dict(nominal.rmse["dynamic"]),

@@ -172,6 +172,13 @@ class RTISolver:
             return None, math.inf, changes, False
         return x, viol, changes, exact
 
+    def _apply(self, z, w, x):
+        """The QP step ``x`` added to (z, w), the inputs clipped to their boxes, and the step's
+        largest input change."""
+        dz, dw = self.structure.split(x)
+        w = np.clip(w + dw, self.ocp.w_lower, self.ocp.w_upper)
+        return z + dz, w, float(np.max(np.abs(dw)))
+
     def solve(
         self,
         zbar,
@@ -204,15 +211,13 @@ class RTISolver:
                 x_adv, viol, changes, exact = self._advanced_step(prepared, x0 - z[0])
                 stats["advanced_step_violation"] = viol
                 stats["advanced_step_changes"] = changes
+                if exact and time.perf_counter() - t0 > budget_s:
+                    status, ok = "time budget exceeded", False
+                    break
                 if exact:
-                    adv = prepared.advanced
-                    status = "advanced step"
-                    ok, prim, cost = True, 0.0, prepared.cost
-                    qp_iters += adv.qp_iterations
-                    dz, dw = self.structure.split(x_adv)
-                    z, w = z + dz, w + dw
-                    w = np.clip(w, self.ocp.w_lower, self.ocp.w_upper)
-                    step = float(np.max(np.abs(dw)))
+                    status, ok, prim, cost = "advanced step", True, 0.0, prepared.cost
+                    qp_iters += prepared.advanced.qp_iterations
+                    z, w, step = self._apply(z, w, x_adv)
                     if step <= tol:
                         break
                     continue
@@ -252,10 +257,7 @@ class RTISolver:
             if not ok:
                 break
             self._y = None if res.y is None else np.array(res.y)
-            dz, dw = self.structure.split(res.x)
-            z, w = z + dz, w + dw
-            w = np.clip(w, self.ocp.w_lower, self.ocp.w_upper)
-            step = float(np.max(np.abs(dw)))
+            z, w, step = self._apply(z, w, res.x)
             if step <= tol:
                 break
         if not ok:

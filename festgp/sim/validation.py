@@ -57,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from festgp.logs import topics as T
-from festgp.logs.dataset import load_dataset
+from festgp.logs.dataset import LogDataset, load_dataset
 from festgp.physics import dynamic, kinematic
 from festgp.physics.integrators import discretize
 from festgp.physics.params import VehicleParams
@@ -454,6 +454,8 @@ def validate_bag(
 ) -> ValidationReport:
     """Multi-step prediction errors of the kinematic and dynamic bicycle on a logged run.
 
+    ``bag_path``: the bag, or a :class:`festgp.logs.LogDataset` already loaded from it at
+    ``rate_hz`` (several validations of one log read it once).
     ``params``: the :class:`VehicleParams` the models use (or a :class:`festgp.physics.Car`).
     ``gp``: a GP predictor; adds the model ``dynamic+gp`` (the dynamic bicycle + GP mean, as the
     GP-MPC predicts).
@@ -481,7 +483,12 @@ def validate_bag(
     stride = _steps(stride_s, rate_hz, "stride_s")
     h_max = max(n_h.values())
 
-    ds = load_dataset(bag_path, rate_hz)
+    if isinstance(bag_path, LogDataset):
+        ds = bag_path
+        if ds.rate_hz != float(rate_hz):
+            raise ValueError(f"{ds.path}: loaded at {ds.rate_hz:g} Hz, not rate_hz={rate_hz:g}")
+    else:
+        ds = load_dataset(bag_path, rate_hz)
     n = len(ds)
     ref = _reference(ds, reference, params)
     dt = 1.0 / rate_hz
