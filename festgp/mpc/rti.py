@@ -134,8 +134,8 @@ class RTISolver:
         x0 rows. The initial-state rows are the only ones that depend on x0 (:mod:`.qp`).
 
         With ``solver.feedback: advanced-step`` the QP is also solved here, for x0 = z_bar_0
-        (the plan's prediction), and its x0 sensitivity factorised (:mod:`.sensitivity`), so
-        that :meth:`solve` only corrects that solution for the new x0."""
+        (the plan's prediction), and its KKT matrix factorised (:mod:`.sensitivity`), so that
+        :meth:`solve` only carries that solution to the new x0."""
         t0 = time.perf_counter()
         self._generation += 1
         zbar, wbar = np.array(zbar, dtype=float), np.array(wbar, dtype=float)
