@@ -23,10 +23,12 @@ ratio z/s exceeds 1 form the working set W0, and
 
 is factorised once per preparation (QDLDL, the LDL' of OSQP (Stellato et al.), on a pattern
 fixed at set-up, so without a new symbolic analysis). Holding a free row i at a bound borders K0
-with the column (m_i; 0; 0); releasing a row j of W0 borders it with the unit vector of its
-multiplier, pinned at zero (QPSchur's deletion). Each change costs one back-substitution and a
-small dense solve; the homotopy moves to the first row that becomes binding or multiplier that
-changes sign, changes the working set there, and continues until the new x0 is reached.
+with the column (m_i; 0; e_i); releasing a row j of W0 borders it with the unit vector of its
+multiplier, pinned at zero (QPSchur's deletion); a released row that binds at its other bound
+gets (m_j; 0; 0). Each change costs one back-substitution and a small dense solve; the homotopy
+moves to the first row that becomes binding or multiplier that changes sign, changes the working
+set there, and continues until the new x0 is reached. The final solve is refined against the
+unregularised system (iterative refinement, as OSQP does with its quasi-definite KKT matrix).
 """
 
 from __future__ import annotations
@@ -37,10 +39,12 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import lapack
 
-# -e on the equality and working-row diagonal (quasi-definite, as OSQP's KKT). It moves the
-# solution by about e x the multipliers (1e-9 gave 6e-4 on a plan, 1e-12 6e-7); below 1e-12 the
-# factorisation's rounding grows instead (tests/test_mpc_advanced_step.py cases).
-KKT_REG = 1e-12
+# -e on the equality and working-row diagonal (quasi-definite, as OSQP's KKT). Unrefined it moves
+# the solution by about e x the multipliers (6e-4 on an MPC plan at 1e-9), and a tinier e loses
+# as much to rounding (2e-4 at 1e-12 on a 14-variable QP); REFINE_STEPS of iterative refinement
+# against the unregularised system remove the bias (tests/test_mpc_homotopy.py: 1e-8).
+KKT_REG = 1e-9
+REFINE_STEPS = 2
 MIN_SLACK = 1e-12
 
 
@@ -175,6 +179,10 @@ class KKTSensitivity:
         rhs[:n] = self._m.T @ np.where(active, 0.0, lam)
         rhs[n + m :] = np.where(active, bound - mx, 0.0)
         self._rhs_c = rhs
+        self._kdiag = kkt.diagonal()
+        self._reg_mask = np.concatenate(
+            [np.zeros(n), np.full(m, KKT_REG), np.where(active, KKT_REG, 0.0)]
+        )
         self._x, self._mx, self._lo, self._hi = x, mx, lo, hi
         self._active, self._upper = active, upper
         self._lam = np.where(active, lam, 0.0)
@@ -182,24 +190,70 @@ class KKTSensitivity:
         self.factorised = True
         return True
 
-    def _column(self, hold: bool, r: int) -> np.ndarray:
-        """K0^-1 times the bordering column of row ``r``: (m_r; 0; e_r) to hold it (its
-        multiplier, decoupled in K0, then equals the bordering variable), the unit vector
-        e_r of its multiplier to release it."""
+    # Bordering columns, by kind: "hold" a row outside W0 at a bound, (m_r; 0; e_r) with -1 on
+    # the bordered diagonal (its multiplier, decoupled in K0, then equals the bordering
+    # variable); "release" a row of W0, e_r (its multiplier pinned at zero, its row freed);
+    # "hold0" a released row of W0 at its other bound, (m_r; 0; 0) (its multiplier is the
+    # bordering variable).
+    def _column(self, kind: str, r: int) -> np.ndarray:
+        """K0^-1 times the bordering column ``kind`` of row ``r``."""
         rhs = np.zeros(self._kkt.shape[0])
-        if hold:
+        if kind != "release":
             lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
             rhs[self._m.indices[lo:hi]] = self._m.data[lo:hi]
-        rhs[self.n + self.m + r] = 1.0
+        if kind != "hold0":
+            rhs[self.n + self.m + r] = 1.0
         return self._solver.solve(rhs)
 
-    def _border_dot(self, hold: bool, r: int, vecs: np.ndarray):
-        """The bordering column of row ``r`` (see :meth:`_column`) times ``vecs``."""
-        lam = vecs[self.n + self.m + r]
-        if hold:
+    def _border(self, kind: str, r: int) -> sp.csc_matrix:
+        """The bordering column ``kind`` of row ``r`` (sparse, one column)."""
+        lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
+        idx, val = [], []
+        if kind != "release":
+            idx, val = [self._m.indices[lo:hi]], [self._m.data[lo:hi]]
+        if kind != "hold0":
+            idx.append([self.n + self.m + r])
+            val.append([1.0])
+        idx = np.concatenate(idx).astype(np.int64)
+        return sp.csc_matrix(
+            (np.concatenate(val), idx, [0, len(idx)]), shape=(self._kkt.shape[0], 1)
+        )
+
+    def _border_dot(self, kind: str, r: int, vecs: np.ndarray):
+        """The bordering column ``kind`` of row ``r`` times ``vecs`` ((size,) or (size, k))."""
+        out = 0.0 if kind == "hold0" else vecs[self.n + self.m + r]
+        if kind != "release":
             lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
-            return self._m.data[lo:hi] @ vecs[self._m.indices[lo:hi]] + lam
-        return lam
+            out = out + self._m.data[lo:hi] @ vecs[self._m.indices[lo:hi]]
+        return out
+
+    def _refine(self, rhs, v0, cols, u, schur, target) -> np.ndarray:
+        """The primal step of the bordered system (columns ``cols``), with K0's regularisation
+        taken out by iterative refinement (``REFINE_STEPS``), as OSQP refines its quasi-definite
+        KKT solves: a small regularisation biases the solution by about e x the multipliers, a
+        tinier one loses it to rounding."""
+        n, k = self.n, len(cols)
+        kkt = self._kkt
+        if k:
+            c_mat = sp.hstack([self._border(kind, r) for r, kind in cols], format="csc")
+            d = np.array([-1.0 if kind == "hold" else 0.0 for _, kind in cols])
+            zeta = np.linalg.solve(schur, c_mat.T @ v0 - target)
+            v = v0 - u @ zeta
+        else:
+            v = v0.copy()
+        for _ in range(REFINE_STEPS):
+            r_v = rhs - (kkt @ v + kkt.T @ v - self._kdiag * v + self._reg_mask * v)
+            if k:
+                r_v -= c_mat @ zeta
+                r_t = target - c_mat.T @ v - d * zeta
+            y = self._solver.solve(r_v)
+            if k:
+                dz = np.linalg.solve(schur, c_mat.T @ y - r_t)
+                v += y - u @ dz
+                zeta += dz
+            else:
+                v += y
+        return v[:n]
 
     def corrected(self, d_x0: np.ndarray, tol: float, release_tol: float, max_changes: int):
         """The QP's solution for the x0 change ``d_x0`` (module docstring): follows the
@@ -221,11 +275,13 @@ class KKTSensitivity:
         cap = max_changes + 1
         # The bordering columns (row, hold?): K0^-1 of each (u), (M u_x, u_lambda), and their
         # Schur complement (module docstring; a hold column's diagonal is offset by its -1).
-        u_all = np.empty((n, cap), order="F")
+        u_all = np.empty((len(v0), cap), order="F")
         e_all = np.empty((2 * rows, cap), order="F")
         schur = np.empty((cap, cap), order="F")
         c_v0, target = np.empty(cap), np.empty(cap)
-        cols: list = []  # (row, hold)
+        cols: list = []  # (row, kind)
+        hold0 = np.zeros(cap, dtype=bool)  # columns whose bordering variable is a multiplier
+        hold0_row = np.zeros(cap, dtype=np.int64)
         free = ~self._active  # rows outside the working set
         movable = self._active & ~self._fixed  # working rows that may be released
         sign = np.where(self._upper, 1.0, -1.0)  # multiplier sign of a working row's side
@@ -233,28 +289,27 @@ class KKTSensitivity:
         mxl_c = np.concatenate([self._mx, self._lam])  # the homotopy's current point
         changes = 0
 
-        def add(r: int, hold: bool, t: float) -> None:
+        def add(r: int, kind: str, t: float) -> None:
             k = len(cols)
-            u = self._column(hold, r)
-            u_all[:, k] = u[:n]
+            u = self._column(kind, r)
+            u_all[:, k] = u
             e_all[:rows, k] = self._m @ u[:n]
             e_all[rows:, k] = u[lam0:]
-            row = e_all[rows + r, : k + 1].copy()  # this column against all: c_r' u_j
-            if hold:
-                lo_r, hi_r = self._m.indptr[r], self._m.indptr[r + 1]
-                row += self._m.data[lo_r:hi_r] @ u_all[self._m.indices[lo_r:hi_r], : k + 1]
+            row = self._border_dot(kind, r, u_all[:, : k + 1])  # c_r' u_j, j <= k
             schur[k, : k + 1] = row
             schur[: k + 1, k] = row
-            if hold:
+            if kind == "hold":
                 schur[k, k] += 1.0
-            c_v0[k], target[k] = self._border_dot(hold, r, v0), t
-            cols.append((r, hold))
+            c_v0[k], target[k] = self._border_dot(kind, r, v0), t
+            hold0[k], hold0_row[k] = kind == "hold0", r
+            cols.append((r, kind))
 
-        def remove(r: int, hold: bool) -> None:
-            i, last = cols.index((r, hold)), len(cols) - 1
+        def remove(r: int, kind: str) -> None:
+            i, last = cols.index((r, kind)), len(cols) - 1
             if i != last:  # the last column takes its place
                 u_all[:, i], e_all[:, i] = u_all[:, last], e_all[:, last]
                 c_v0[i], target[i] = c_v0[last], target[last]
+                hold0[i], hold0_row[i] = hold0[last], hold0_row[last]
                 schur[i, :last] = schur[last, :last]
                 schur[:last, i] = schur[:last, last]
                 schur[i, i] = schur[last, last]
@@ -270,6 +325,8 @@ class KKTSensitivity:
                         s_k = schur[:k, :k]
                         zeta = np.linalg.lstsq(s_k, c_v0[:k] - target[:k], rcond=1e-12)[0]
                     mxl_e = mxl_v0 - e_all[:, :k] @ zeta
+                    if hold0[:k].any():
+                        mxl_e[rows + hold0_row[:k][hold0[:k]]] = zeta[hold0[:k]]
                 else:
                     zeta, mxl_e = None, mxl_v0
                 mx_e, lam_e = mxl_e[:rows], mxl_e[rows:]
@@ -277,7 +334,10 @@ class KKTSensitivity:
                 idl = np.nonzero(movable & (sign * lam_e < -release_tol))[0]
                 settled = len(ip) == 0 and len(idl) == 0
                 if settled or changes >= max_changes:
-                    dx = v0[:n] if zeta is None else v0[:n] - u_all[:, :k] @ zeta
+                    dx = v0[:n] if zeta is None else v0[:n] - u_all[:n, :k] @ zeta
+                    if settled:
+                        dx = self._refine(rhs, v0, cols, u_all[:, :k], schur[:k, :k], target[:k])
+                        mx_e = self._mx + self._m @ dx
                     viol = np.maximum(np.maximum(lo - mx_e, mx_e - hi), 0.0)
                     worst = float(np.max(viol[free], initial=0.0))
                     ok = settled and math.isfinite(worst) and bool(np.isfinite(dx).all())
@@ -302,19 +362,22 @@ class KKTSensitivity:
                 changes += 1
                 if j < len(ip):  # a free row becomes binding at the bound it crosses
                     r, up = int(ip[j]), bool(up_p[j])
-                    if self._active[r] and up == self._upper[r] and (r, False) in cols:
-                        remove(r, False)  # back into W0: its K0 row holds that bound
-                    else:
-                        held[r] = True
-                        add(r, True, (hi[r] if up else lo[r]) - self._mx[r])
+                    t_r = (hi[r] if up else lo[r]) - self._mx[r]
+                    if not self._active[r]:
+                        add(r, "hold", t_r)
+                    elif up == self._upper[r]:
+                        remove(r, "release")  # back into W0: its K0 row holds that bound
+                    else:  # released from one bound, binding at the other
+                        add(r, "hold0", t_r)
+                    held[r] = (r, "release") in cols or not self._active[r]
                     free[r], movable[r] = False, not self._fixed[r]
                     sign[r] = 1.0 if up else -1.0
                 else:  # a working row's multiplier reaches zero: it leaves the working set
                     r = int(idl[j - len(ip)])
                     if held[r]:
                         held[r] = False
-                        remove(r, True)
+                        remove(r, "hold" if not self._active[r] else "hold0")
                     else:
-                        add(r, False, -self._lam[r])
+                        add(r, "release", -self._lam[r])
                     free[r], movable[r] = True, False
                 mxl_c[rows + r] = 0.0
