@@ -466,7 +466,7 @@ def test_a_standing_start_keeps_its_plan(params, shared_tracks, real_plant):
     assert events["steps"] >= 55
     assert events.get("plan_reset", 0) == 0
     assert events.get("status: advanced step", 0) == events["prepared_steps"] == events["steps"] - 1
-    z, w = c._initial_guess(np.zeros(7), 0.0)  # at rest
+    z, w = c._initial_guess(np.zeros(7), 0.0, launch=True)  # at rest
     v = z[1:, 3]
     a_max = c.config.constraints.accel_max_mps2
     assert np.all(np.diff(v) <= a_max * c.ocp.dt + 1e-9) and v[-1] > 10.0

@@ -186,17 +186,18 @@ class MPCController:
             return float(s)
         return float(s + track.length * round((self.s_abs - s) / track.length))
 
-    def _initial_guess(self, x0: np.ndarray, s0: float):
-        """A plan along the centre line at the speed the car can reach: from its speed (at
-        least 1 m/s) up by ``accel_max`` towards the target speed, and never above it (a plan
-        at the current speed stays metres short of where the car will be at a launch, and the
-        QP linearised there left the track in its tail)."""
+    def _initial_guess(self, x0: np.ndarray, s0: float, launch: bool = False):
+        """A plan along the centre line at the car's speed (at least 1 m/s). ``launch`` (the
+        run's first plan): at the speeds the car can reach instead, from its speed at
+        ``accel_max`` up to the target speed; a plan at 1 m/s stays metres short of where a
+        launching car will be, and the QP linearised there left the track in its tail. A plan
+        started over while driving keeps the car's speed: a sliding car (FSG friction patch)
+        given the target's speeds left the track."""
         n, dt = self.ocp.n, self.ocp.dt
         a_max = self.config.constraints.accel_max_mps2
-        v = np.empty(n + 1)
-        s = np.empty(n + 1)
-        v[0], s[0] = max(float(x0[IVX]), 1.0), s0
-        for k in range(n):  # only when a plan is started: 40 scalar steps
+        v = np.full(n + 1, max(float(x0[IVX]), 1.0))
+        s = s0 + dt * np.concatenate([[0.0], np.cumsum(v[:-1])])
+        for k in range(n if launch else 0):  # the run's first plan only: 40 scalar steps
             s[k + 1] = s[k] + dt * v[k]
             v_tgt = float(self._v_target(np.array([s[k + 1]]))[0])
             v[k + 1] = max(min(v[k] + a_max * dt, v_tgt), 1.0)
@@ -389,7 +390,7 @@ class MPCController:
             gp_info = prep["gp_info"]
             self.events["prepared_steps"] += 1
         elif first:
-            zbar, wbar = self._initial_guess(x0, s0)
+            zbar, wbar = self._initial_guess(x0, s0, launch=self.s_abs is None)
         else:
             zbar, wbar = self._shifted()
         if not first:
