@@ -42,9 +42,9 @@ from scipy.linalg import lapack
 # -e on the equality and working-row diagonal (quasi-definite, as OSQP's KKT). Unrefined it moves
 # the solution by about e x the multipliers (6e-4 on an MPC plan at 1e-9), and a tinier e loses
 # as much to rounding (2e-4 at 1e-12 on a 14-variable QP); REFINE_STEPS of iterative refinement
-# against the unregularised system remove the bias (tests/test_mpc_homotopy.py: 1e-8).
+# step against the unregularised system removes the bias (6e-4 -> 2e-7 on that plan).
 KKT_REG = 1e-9
-REFINE_STEPS = 2
+REFINE_STEPS = 1
 MIN_SLACK = 1e-12
 
 
@@ -111,6 +111,13 @@ class KKTSensitivity:
         pattern.sort_indices()
         self._kkt = pattern
         self._pos = _positions(pattern, rows, cols)
+        # both triangles (CSR) for the refinement's residuals; data refilled from the upper one
+        tag = sp.csc_matrix((np.arange(1.0, pattern.nnz + 1), pattern.indices, pattern.indptr))
+        full = (tag + sp.triu(tag, 1, format="csc").T).tocsr()
+        full.sort_indices()
+        self._full, self._full_map = full, full.data.astype(np.int64) - 1
+        as_csc = sp.csc_matrix((full.data, full.indices, full.indptr), shape=full.shape)  # A' = A
+        self._full_diag = _positions(as_csc, np.arange(size), np.arange(size))
         # M = [G; I_bounded] by rows, for the ratio test's products
         m_r = np.concatenate([g_r, mg + np.arange(nb)])
         m_c = np.concatenate([g_c, self.bounded])
@@ -179,10 +186,11 @@ class KKTSensitivity:
         rhs[:n] = self._m.T @ np.where(active, 0.0, lam)
         rhs[n + m :] = np.where(active, bound - mx, 0.0)
         self._rhs_c = rhs
-        self._kdiag = kkt.diagonal()
-        self._reg_mask = np.concatenate(
-            [np.zeros(n), np.full(m, KKT_REG), np.where(active, KKT_REG, 0.0)]
-        )
+        # the unregularised matrix, whole (both triangles), for the refinement's residuals
+        reg = np.concatenate([np.zeros(n), np.full(m, KKT_REG), np.where(active, KKT_REG, 0.0)])
+        self._full.data = kkt.data[self._full_map]
+        self._full.data[self._full_diag] += reg
+        self._k_exact = self._full
         self._x, self._mx, self._lo, self._hi = x, mx, lo, hi
         self._active, self._upper = active, upper
         self._lam = np.where(active, lam, 0.0)
@@ -195,29 +203,15 @@ class KKTSensitivity:
     # variable); "release" a row of W0, e_r (its multiplier pinned at zero, its row freed);
     # "hold0" a released row of W0 at its other bound, (m_r; 0; 0) (its multiplier is the
     # bordering variable).
-    def _column(self, kind: str, r: int) -> np.ndarray:
-        """K0^-1 times the bordering column ``kind`` of row ``r``."""
-        rhs = np.zeros(self._kkt.shape[0])
+    def _column(self, kind: str, r: int) -> tuple[np.ndarray, np.ndarray]:
+        """The bordering column ``kind`` of row ``r`` (dense), and K0^-1 times it."""
+        c = np.zeros(self._kkt.shape[0])
         if kind != "release":
             lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
-            rhs[self._m.indices[lo:hi]] = self._m.data[lo:hi]
+            c[self._m.indices[lo:hi]] = self._m.data[lo:hi]
         if kind != "hold0":
-            rhs[self.n + self.m + r] = 1.0
-        return self._solver.solve(rhs)
-
-    def _border(self, kind: str, r: int) -> sp.csc_matrix:
-        """The bordering column ``kind`` of row ``r`` (sparse, one column)."""
-        lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
-        idx, val = [], []
-        if kind != "release":
-            idx, val = [self._m.indices[lo:hi]], [self._m.data[lo:hi]]
-        if kind != "hold0":
-            idx.append([self.n + self.m + r])
-            val.append([1.0])
-        idx = np.concatenate(idx).astype(np.int64)
-        return sp.csc_matrix(
-            (np.concatenate(val), idx, [0, len(idx)]), shape=(self._kkt.shape[0], 1)
-        )
+            c[self.n + self.m + r] = 1.0
+        return c, self._solver.solve(c)
 
     def _border_dot(self, kind: str, r: int, vecs: np.ndarray):
         """The bordering column ``kind`` of row ``r`` times ``vecs`` ((size,) or (size, k))."""
@@ -227,33 +221,24 @@ class KKTSensitivity:
             out = out + self._m.data[lo:hi] @ vecs[self._m.indices[lo:hi]]
         return out
 
-    def _refine(self, rhs, v0, cols, u, schur, target) -> np.ndarray:
-        """The primal step of the bordered system (columns ``cols``), with K0's regularisation
-        taken out by iterative refinement (``REFINE_STEPS``), as OSQP refines its quasi-definite
-        KKT solves: a small regularisation biases the solution by about e x the multipliers, a
-        tinier one loses it to rounding."""
-        n, k = self.n, len(cols)
-        kkt = self._kkt
-        if k:
-            c_mat = sp.hstack([self._border(kind, r) for r, kind in cols], format="csc")
-            d = np.array([-1.0 if kind == "hold" else 0.0 for _, kind in cols])
-            zeta = np.linalg.solve(schur, c_mat.T @ v0 - target)
-            v = v0 - u @ zeta
-        else:
-            v = v0.copy()
+    def _refine(self, rhs, v, c, u, d, schur, target, zeta) -> np.ndarray:
+        """The primal step of the bordered system (columns ``c``, K0^-1 of them ``u``, their
+        bordered diagonal ``d``, Schur complement ``schur``; solution ``v``, ``zeta``) with K0's
+        regularisation taken out by iterative refinement (``REFINE_STEPS``), as OSQP refines its
+        quasi-definite KKT solves: a small regularisation biases the solution by about e x the
+        multipliers, a tinier one loses it to rounding."""
         for _ in range(REFINE_STEPS):
-            r_v = rhs - (kkt @ v + kkt.T @ v - self._kdiag * v + self._reg_mask * v)
-            if k:
-                r_v -= c_mat @ zeta
-                r_t = target - c_mat.T @ v - d * zeta
+            r_v = rhs - self._k_exact @ v
+            if zeta is None:
+                v = v + self._solver.solve(r_v)
+                continue
+            r_v -= c @ zeta
+            r_t = target - c.T @ v - d * zeta
             y = self._solver.solve(r_v)
-            if k:
-                dz = np.linalg.solve(schur, c_mat.T @ y - r_t)
-                v += y - u @ dz
-                zeta += dz
-            else:
-                v += y
-        return v[:n]
+            dz = np.linalg.solve(schur, c.T @ y - r_t)
+            v = v + y - u @ dz
+            zeta = zeta + dz
+        return v[: self.n]
 
     def corrected(self, d_x0: np.ndarray, tol: float, release_tol: float, max_changes: int):
         """The QP's solution for the x0 change ``d_x0`` (module docstring): follows the
@@ -276,6 +261,8 @@ class KKTSensitivity:
         # The bordering columns (row, hold?): K0^-1 of each (u), (M u_x, u_lambda), and their
         # Schur complement (module docstring; a hold column's diagonal is offset by its -1).
         u_all = np.empty((len(v0), cap), order="F")
+        c_all = np.empty((len(v0), cap), order="F")  # the columns themselves
+        d_all = np.empty(cap)  # their bordered diagonal
         e_all = np.empty((2 * rows, cap), order="F")
         schur = np.empty((cap, cap), order="F")
         c_v0, target = np.empty(cap), np.empty(cap)
@@ -291,8 +278,8 @@ class KKTSensitivity:
 
         def add(r: int, kind: str, t: float) -> None:
             k = len(cols)
-            u = self._column(kind, r)
-            u_all[:, k] = u
+            c, u = self._column(kind, r)
+            u_all[:, k], c_all[:, k], d_all[k] = u, c, -1.0 if kind == "hold" else 0.0
             e_all[:rows, k] = self._m @ u[:n]
             e_all[rows:, k] = u[lam0:]
             row = self._border_dot(kind, r, u_all[:, : k + 1])  # c_r' u_j, j <= k
@@ -308,6 +295,7 @@ class KKTSensitivity:
             i, last = cols.index((r, kind)), len(cols) - 1
             if i != last:  # the last column takes its place
                 u_all[:, i], e_all[:, i] = u_all[:, last], e_all[:, last]
+                c_all[:, i], d_all[i] = c_all[:, last], d_all[last]
                 c_v0[i], target[i] = c_v0[last], target[last]
                 hold0[i], hold0_row[i] = hold0[last], hold0_row[last]
                 schur[i, :last] = schur[last, :last]
@@ -334,9 +322,14 @@ class KKTSensitivity:
                 idl = np.nonzero(movable & (sign * lam_e < -release_tol))[0]
                 settled = len(ip) == 0 and len(idl) == 0
                 if settled or changes >= max_changes:
-                    dx = v0[:n] if zeta is None else v0[:n] - u_all[:n, :k] @ zeta
-                    if settled:
-                        dx = self._refine(rhs, v0, cols, u_all[:, :k], schur[:k, :k], target[:k])
+                    if not settled:
+                        dx = v0[:n] if zeta is None else v0[:n] - u_all[:n, :k] @ zeta
+                    else:
+                        v = v0 if zeta is None else v0 - u_all[:, :k] @ zeta
+                        dx = self._refine(
+                            rhs, v, c_all[:, :k], u_all[:, :k], d_all[:k], schur[:k, :k],
+                            target[:k], zeta,
+                        )  # fmt: skip
                         mx_e = self._mx + self._m @ dx
                     viol = np.maximum(np.maximum(lo - mx_e, mx_e - hi), 0.0)
                     worst = float(np.max(viol[free], initial=0.0))
