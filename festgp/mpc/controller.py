@@ -196,11 +196,12 @@ class MPCController:
         n, dt = self.ocp.n, self.ocp.dt
         a_max = self.config.constraints.accel_max_mps2
         v = np.full(n + 1, max(float(x0[IVX]), 1.0))
-        s = s0 + dt * np.concatenate([[0.0], np.cumsum(v[:-1])])
-        for k in range(n if launch else 0):  # the run's first plan only: 40 scalar steps
-            s[k + 1] = s[k] + dt * v[k]
-            v_tgt = float(self._v_target(np.array([s[k + 1]]))[0])
-            v[k + 1] = max(min(v[k] + a_max * dt, v_tgt), 1.0)
+        s = s0 + dt * np.arange(n + 1) * v[0]
+        if launch:  # the run's first plan only: 40 scalar steps
+            for k in range(n):
+                s[k + 1] = s[k] + dt * v[k]
+                v_tgt = float(self._v_target(np.array([s[k + 1]]))[0])
+                v[k + 1] = max(min(v[k] + a_max * dt, v_tgt), 1.0)
         if not self.track.closed:
             s = np.minimum(s, self.track.length)
         smp = self.track.interpolate(s)

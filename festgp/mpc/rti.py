@@ -162,15 +162,12 @@ class RTISolver:
         if adv.generation != self._generation:
             return None, math.inf, 0, False
         c = self.ocp.config.solver
-        x, viol, changes, exact = adv.sensitivity.corrected(
+        return adv.sensitivity.corrected(  # exact only with a finite solution
             d_x0,
             c.advanced_step_tolerance,
             c.advanced_step_release_tolerance,
             c.advanced_step_max_changes,
         )
-        if x is None or not np.all(np.isfinite(x)):
-            return None, math.inf, changes, False
-        return x, viol, changes, exact
 
     def _apply(self, z, w, x):
         """The QP step ``x`` added to (z, w), the inputs clipped to their boxes, and the step's
@@ -211,10 +208,10 @@ class RTISolver:
                 x_adv, viol, changes, exact = self._advanced_step(prepared, x0 - z[0])
                 stats["advanced_step_violation"] = viol
                 stats["advanced_step_changes"] = changes
-                if exact and time.perf_counter() - t0 > budget_s:
-                    status, ok = "time budget exceeded", False
-                    break
                 if exact:
+                    if time.perf_counter() - t0 > budget_s:
+                        status, ok = "time budget exceeded", False
+                        break
                     status, ok, prim, cost = "advanced step", True, 0.0, prepared.cost
                     qp_iters += prepared.advanced.qp_iterations
                     z, w, step = self._apply(z, w, x_adv)

@@ -190,7 +190,6 @@ class KKTSensitivity:
         reg = np.concatenate([np.zeros(n), np.full(m, KKT_REG), np.where(active, KKT_REG, 0.0)])
         self._full.data = kkt.data[self._full_map]
         self._full.data[self._full_diag] += reg
-        self._k_exact = self._full
         self._x, self._mx, self._lo, self._hi = x, mx, lo, hi
         self._active, self._upper = active, upper
         self._lam = np.where(active, lam, 0.0)
@@ -203,23 +202,15 @@ class KKTSensitivity:
     # variable); "release" a row of W0, e_r (its multiplier pinned at zero, its row freed);
     # "hold0" a released row of W0 at its other bound, (m_r; 0; 0) (its multiplier is the
     # bordering variable).
-    def _column(self, kind: str, r: int) -> tuple[np.ndarray, np.ndarray]:
-        """The bordering column ``kind`` of row ``r`` (dense), and K0^-1 times it."""
-        c = np.zeros(self._kkt.shape[0])
-        if kind != "release":
-            lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
-            c[self._m.indices[lo:hi]] = self._m.data[lo:hi]
-        if kind != "hold0":
-            c[self.n + self.m + r] = 1.0
-        return c, self._solver.solve(c)
-
-    def _border_dot(self, kind: str, r: int, vecs: np.ndarray):
-        """The bordering column ``kind`` of row ``r`` times ``vecs`` ((size,) or (size, k))."""
-        out = 0.0 if kind == "hold0" else vecs[self.n + self.m + r]
-        if kind != "release":
-            lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
-            out = out + self._m.data[lo:hi] @ vecs[self._m.indices[lo:hi]]
-        return out
+    def _entries(self, kind: str, r: int) -> tuple[np.ndarray, np.ndarray]:
+        """(indices, values) of the bordering column ``kind`` of row ``r``."""
+        lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
+        lam = np.array([self.n + self.m + r])
+        if kind == "release":
+            return lam, np.ones(1)
+        if kind == "hold0":
+            return self._m.indices[lo:hi], self._m.data[lo:hi]
+        return np.append(self._m.indices[lo:hi], lam), np.append(self._m.data[lo:hi], 1.0)
 
     def _refine(self, rhs, v, c, u, d, schur, target, zeta) -> np.ndarray:
         """The primal step of the bordered system (columns ``c``, K0^-1 of them ``u``, their
@@ -228,7 +219,7 @@ class KKTSensitivity:
         quasi-definite KKT solves: a small regularisation biases the solution by about e x the
         multipliers, a tinier one loses it to rounding."""
         for _ in range(REFINE_STEPS):
-            r_v = rhs - self._k_exact @ v
+            r_v = rhs - self._full @ v
             if zeta is None:
                 v = v + self._solver.solve(r_v)
                 continue
@@ -272,22 +263,24 @@ class KKTSensitivity:
         free = ~self._active  # rows outside the working set
         movable = self._active & ~self._fixed  # working rows that may be released
         sign = np.where(self._upper, 1.0, -1.0)  # multiplier sign of a working row's side
-        held = np.zeros(rows, dtype=bool)
+        held = np.zeros(rows, dtype=bool)  # rows working through a hold or hold0 column
         mxl_c = np.concatenate([self._mx, self._lam])  # the homotopy's current point
         changes = 0
 
         def add(r: int, kind: str, t: float) -> None:
             k = len(cols)
-            c, u = self._column(kind, r)
-            u_all[:, k], c_all[:, k], d_all[k] = u, c, -1.0 if kind == "hold" else 0.0
+            idx, val = self._entries(kind, r)
+            c_all[:, k] = 0.0
+            c_all[idx, k] = val
+            u = self._solver.solve(c_all[:, k])
+            u_all[:, k], d_all[k] = u, -1.0 if kind == "hold" else 0.0
             e_all[:rows, k] = self._m @ u[:n]
             e_all[rows:, k] = u[lam0:]
-            row = self._border_dot(kind, r, u_all[:, : k + 1])  # c_r' u_j, j <= k
+            row = val @ u_all[idx, : k + 1]  # c_r' u_j, j <= k
             schur[k, : k + 1] = row
             schur[: k + 1, k] = row
-            if kind == "hold":
-                schur[k, k] += 1.0
-            c_v0[k], target[k] = self._border_dot(kind, r, v0), t
+            schur[k, k] -= d_all[k]
+            c_v0[k], target[k] = val @ v0[idx], t
             hold0[k], hold0_row[k] = kind == "hold0", r
             cols.append((r, kind))
 
@@ -358,11 +351,12 @@ class KKTSensitivity:
                     t_r = (hi[r] if up else lo[r]) - self._mx[r]
                     if not self._active[r]:
                         add(r, "hold", t_r)
+                        held[r] = True
                     elif up == self._upper[r]:
                         remove(r, "release")  # back into W0: its K0 row holds that bound
                     else:  # released from one bound, binding at the other
                         add(r, "hold0", t_r)
-                    held[r] = (r, "release") in cols or not self._active[r]
+                        held[r] = True
                     free[r], movable[r] = False, not self._fixed[r]
                     sign[r] = 1.0 if up else -1.0
                 else:  # a working row's multiplier reaches zero: it leaves the working set
