@@ -256,21 +256,21 @@ CAUTION = 0.7
 over the x0.7 patch slides off the track before anything can adapt; at 0.65 the car crosses the
 patch so calmly that the initial GP's error there (1.0 m/s^2) is hardly above the rest (0.8), and
 adaptation has nothing to show."""
-MPC_OPTIONS = {"reference": {"speed_caution": CAUTION}, "solver": {"time_budget_ms": 200.0}}
+MPC_OPTIONS = {
+    "reference": {"speed_caution": CAUTION, "grip_caution": 1.0},
+    "solver": {"time_budget_ms": 200.0},
+}
 """A wide solver time budget: the runs do not depend on the load of the test machine."""
 PATCH_M = (220.0, 300.0)  # data/plants/fest18_friction_drop.yaml
 
 
 @pytest.fixture(scope="module")
-def drop_run(params, track, tmp_path_factory):
-    """A GP trained on 2 recorded laps of the unpatched plant, then 2 laps of the adapting
-    GP-MPC (``gp-mpc-online``, synchronous) on the plant with the friction drop."""
+def drop_gp(params, tmp_path_factory):
+    """A GP trained on 2 recorded laps of the unpatched plant."""
     from festgp.gp.data import pairs_from_logs
     from festgp.logs import load_dataset
-    from festgp.mpc.study import make_plant
     from festgp.physics.sysid_data import from_dataset
-    from festgp.sim.runner import run_closed_loop
-    from festgp.sim.session import make_controller, simulate
+    from festgp.sim.session import simulate
 
     out = tmp_path_factory.mktemp("adapt") / "train"
     simulate(
@@ -279,14 +279,37 @@ def drop_run(params, track, tmp_path_factory):
     )  # fmt: skip
     pairs = pairs_from_logs([from_dataset(load_dataset(out / "bag"))], params)
     cfg = TrainConfig(n_inducing=40, steps=200, eval_every=50, seed=0)
-    gp = train_gp(pairs.x, pairs.y, config=cfg).predictor
+    return train_gp(pairs.x, pairs.y, config=cfg).predictor
+
+
+def _drop_run(params, track, gp, grip: bool):
+    """2 laps of the adapting GP-MPC (``gp-mpc-online``, synchronous) on the plant with the
+    friction drop; ``grip``: with the grip map (festgp.mpc.grip) or the GP's adaptation alone."""
+    from festgp.mpc.study import make_plant
+    from festgp.sim.runner import run_closed_loop
+    from festgp.sim.session import make_controller
+
     adapt = {"background": False, "record": True, "update_period_s": 1.0}
+    adapt["grip"] = {"enabled": grip}
     ad = make_controller("gp-mpc-online", params, gp=gp, adapt=adapt, **MPC_OPTIONS)
     res = run_closed_loop(track, ad, make_plant(track, "fest18_friction_drop"), laps=2)
     ad.flush()
     s = np.asarray(track.project(res.body[:, :2])[0])
     lap = np.concatenate([[0], np.cumsum(np.diff(s) < -0.5 * track.length)])
-    return {"adapter": ad, "gp": gp, "res": res, "s": s, "lap": lap, "n_train": len(pairs)}
+    return {"adapter": ad, "gp": gp, "res": res, "s": s, "lap": lap}
+
+
+@pytest.fixture(scope="module")
+def drop_run(params, track, drop_gp):
+    """The GP's adaptation alone: the second pass over the patch is as fast as the first, so
+    the adapted GP is tested on the same sliding it learnt from."""
+    return _drop_run(params, track, drop_gp, grip=False)
+
+
+@pytest.fixture(scope="module")
+def drop_run_grip(params, track, drop_gp):
+    """The GP's adaptation and the grip map (the default)."""
+    return _drop_run(params, track, drop_gp, grip=True)
 
 
 def _inside(s):
@@ -325,8 +348,10 @@ def test_friction_drop_adapted_gp_predicts_the_patch_better(drop_run):
     assert np.all(out_after < 1.25 * out_before)
 
 
-def test_friction_drop_run_is_clean_and_the_adapter_cheap(drop_run):
-    ad, res = drop_run["adapter"], drop_run["res"]
+@pytest.mark.parametrize("run", ["drop_run", "drop_run_grip"])
+def test_friction_drop_run_is_clean_and_the_adapter_cheap(run, request):
+    drop = request.getfixturevalue(run)
+    ad, res = drop["adapter"], drop["res"]
     sm = res.summary
     assert sm["aborted"] is None and sm["laps_completed"] == 2
     assert sm["cones_hit"] == 0 and sm["track_limit_violations"] == 0
@@ -334,20 +359,28 @@ def test_friction_drop_run_is_clean_and_the_adapter_cheap(drop_run):
     a = st["adaptation"]
     assert st["events"]["steps"] > 1000 and ad.name == "gp-mpc-online"
     assert a["updates"]["done"] > 30 and a["updates"]["failed"] == 0
+    assert a["updates"]["grip_failed"] == 0
     assert a["pairs"]["added"] > 50 and a["dictionary_size"] <= a["capacity"] == 300
     assert a["step_overhead_ms"]["median"] < 0.3
+    assert (a["grip_map"] is not None) == (run == "drop_run_grip")
     print(f"adaptation {a}\nlap times {sm['lap_times_s']} s")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured: 10.36 and 10.38 m/s mean speed in the patch in the first and second lap. "
-    "The speed follows the QSS target unless a constraint binds, and none does here; "
-    "the variance tightening stays small (friction factor about 0.97 with or without "
-    "adaptation); the adapted mean has no position feature to see the patch coming",
-)
-def test_friction_drop_adapted_mpc_slows_down_in_the_patch(drop_run):
-    inside, lap, v = _inside(drop_run["s"]), drop_run["lap"], drop_run["res"].body[:, 3]
+def test_friction_drop_grip_map_finds_the_patch_and_the_mpc_slows_down(drop_run_grip):
+    """The grip map's lowest factor lies in the patch (x0.7 friction); in the second lap the MPC
+    crosses the patch slower than in the first, relative to the rest of the lap (the target
+    speed and the friction usage follow the map). Measured: lowest factor 0.83 at 235 m, patch
+    speed x0.97 from the first lap to the second, elsewhere x1.04 (the flying lap)."""
+    ad, lap, s = drop_run_grip["adapter"], drop_run_grip["lap"], drop_run_grip["s"]
+    centres, factor = ad.grip.centres_m, ad.grip.mean
+    table = [(round(c), round(f, 2)) for c, f in zip(centres, factor, strict=True)]
+    print("grip map (s m, factor):", table)
+    assert _inside(centres[np.argmin(factor)])
+    assert np.min(factor[_inside(centres)]) < 0.9
+    v = drop_run_grip["res"].body[:, 3]
+    inside = _inside(s)
     first, last = (float(v[inside & (lap == k)].mean()) for k in (0, 1))
-    print(f"mean speed in the patch: first lap {first:.2f} m/s, last lap {last:.2f} m/s")
-    assert last < 0.97 * first
+    out_first, out_last = (float(v[~inside & (lap == k)].mean()) for k in (0, 1))
+    print(f"mean speed in the patch: first lap {first:.2f} m/s, second {last:.2f} m/s")
+    print(f"mean speed elsewhere: first lap {out_first:.2f} m/s, second {out_last:.2f} m/s")
+    assert last / first < out_last / out_first - 0.04

@@ -108,3 +108,29 @@ def test_bad_car_parameters_raise():
         QSSCar(mass_kg=0.0, mu=1.5)
     with pytest.raises(ValueError, match="drag_area_m2"):
         QSSCar(mass_kg=200.0, mu=1.5, drag_area_m2=-1.0)
+
+
+def test_a_low_grip_stretch_is_slower_and_braked_for():
+    """mu scaled by 0.5 on the second half of a circle: there the speed is sqrt(0.5) x the full
+    limit sqrt(mu g R), the middle of the first half runs at the full limit, and the car brakes
+    before the low-grip half and accelerates after it."""
+    car = QSSCar(mass_kg=255.0, mu=1.5, v_max_mps=100.0, max_brake_decel_mps2=8.0)
+    t = circle(20.0)
+    scale = np.where(np.arange(t.n) >= t.n // 2, 0.5, 1.0)
+    _, v = speed_profile(t, car, mu_scale=scale)
+    v_full = np.sqrt(car.mu * G * 20.0)
+    assert np.allclose(v[t.n // 2 + 5 : -5], np.sqrt(0.5) * v_full, rtol=5e-3)
+    assert np.allclose(v[40 : t.n // 2 - 40], v_full, rtol=5e-3)
+    # the high-grip half brakes down to the low-grip limit before it and drives away after it
+    assert v[t.n // 2 - 1] < 0.9 * v_full and v[0] < 0.9 * v_full
+    _, v1 = speed_profile(t, car, mu_scale=np.ones(t.n))
+    assert np.allclose(v1, speed_profile(t, car)[1])
+
+
+def test_a_malformed_grip_scale_is_refused():
+    t = circle(20.0)
+    car = QSSCar(mass_kg=255.0, mu=1.5)
+    with pytest.raises(ValueError, match="mu_scale"):
+        speed_profile(t, car, mu_scale=np.ones(t.n - 1))
+    with pytest.raises(ValueError, match="mu_scale"):
+        speed_profile(t, car, mu_scale=np.full(t.n, np.nan))

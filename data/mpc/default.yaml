@@ -30,9 +30,12 @@ constraints:
   friction_long_ratio: 1.0
   power_limit: true
   stop_decel_mps2: 6.0
-reference: {speed_caution: 0.825}  # target speed: 0.825 x the QSS profile within the accel bounds
-                                    # (tracking cost); FSG, fest18_real, 10 laps x seeds 0-5:
-                                    # 0.825 hit no cone, 0.85 hit 2-4 cones on 2 of the 6 seeds
+# Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.68 x the
+# tyres' grip: corners at sqrt(0.68) = 0.82 x their QSS speed, straights at full power.
+# FSG, fest18_real, 10 laps x seeds 0-5 (experiments/mpc_fsg.py): 1.283-1.284 x QSS, no cone, no
+# violation; 0.70 hit 2 cones in 3 laps (seeds 0, 1). The speed caution 0.825 it replaces (every
+# speed x 0.825, the same corner speeds) gave 1.317-1.318 x QSS.
+reference: {speed_caution: 1.0, grip_caution: 0.68}
 solver:
   sqp_iterations: 1
   first_iterations: 8

@@ -21,7 +21,8 @@ SUMMARY_KEYS = (
 
 def controller_options(controller: str, caution: float, gp: str | None) -> dict:
     """Options of festgp.sim.session.make_controller for one ablation controller."""
-    opts: dict = {"reference": {"speed_caution": float(caution)}}
+    # The ablation's caution scales the whole QSS profile (the road's grip as the model has it).
+    opts: dict = {"reference": {"speed_caution": float(caution), "grip_caution": 1.0}}
     if controller != "mpc":
         opts["gp"] = gp
     return opts

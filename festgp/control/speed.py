@@ -123,20 +123,22 @@ class SpeedTarget:
         caution: float = 0.7,
         v_max_mps: float = math.inf,
         settings: SpeedSettings | None = None,
+        mu_scale=None,
     ) -> SpeedTarget:
         """Profile from :func:`festgp.track.qss.speed_profile`; open tracks start free (no
         standing start in the profile, so the car can pull away) and end at rest when
-        ``settings.stop_at_end``."""
+        ``settings.stop_at_end``. ``mu_scale``: the car's mu scaled per track sample (a grip
+        map; see ``speed_profile``)."""
         if not 0.0 < caution <= 1.0:
             raise ValueError(f"caution must lie in (0, 1], got {caution}")
         if not v_max_mps > 0.0:
             raise ValueError(f"v_max_mps must be positive, got {v_max_mps}")
         settings = settings or SpeedSettings()
         if track.closed:
-            s, v = speed_profile(track, car)
+            s, v = speed_profile(track, car, mu_scale=mu_scale)
         else:
             v_end = 0.0 if settings.stop_at_end else None
-            s, v = speed_profile(track, car, v_start=car.v_max_mps, v_end=v_end)
+            s, v = speed_profile(track, car, v_start=car.v_max_mps, v_end=v_end, mu_scale=mu_scale)
         v_ref = np.minimum(caution * v, v_max_mps)
         v_ref.setflags(write=False)
         return cls(track, s, v_ref, float(caution), float(v_max_mps), settings)

@@ -21,9 +21,12 @@ Per control step (on the critical path, only bookkeeping, no JAX call):
    residual of the *physics* model (``controller.params``,
    :func:`festgp.gp.features.one_step_residuals`, padded batches: one compiled shape), then
    :func:`festgp.gp.online.observe` (scored with the GP in use) and
-   :func:`festgp.gp.online.update`. With ``background=True`` the job runs on one worker thread
-   (``ThreadPoolExecutor(max_workers=1)``); a later step that finds it done swaps the new GP in
-   with ``controller.set_gp`` (no recompilation). A step never waits for a job, at most one job
+   :func:`festgp.gp.online.update`; the same pairs, at the arc length of their pose, go into the
+   grip map (:mod:`festgp.mpc.grip`, ``grip.enabled``; not on a mapping lap), and the target-speed
+   profile on the new map is computed in the job too. With ``background=True`` the job runs on
+   one worker thread (``ThreadPoolExecutor(max_workers=1)``); a later step that finds it done
+   swaps the new GP in with ``controller.set_gp`` (no recompilation) and the map with
+   ``controller.set_grip``. A step never waits for a job, at most one job
    runs at a time, and a job that raises is counted and leaves the GP in use unchanged.
    ``background=False`` runs the job inside the step (deterministic; for tests and replays).
 
@@ -49,6 +52,9 @@ from festgp.control.base import Command, StateEstimate
 from festgp.gp.features import one_step_residuals
 from festgp.gp.online import Dictionary, OnlineConfig, observe, seed_dictionary, update
 from festgp.gp.predictor import Predictor, predict
+from festgp.mpc.grip import GripMap, GripMapConfig
+from festgp.mpc.uncertainty import road_mu_g
+from festgp.physics.dynamic import IVY
 from festgp.stats import percentiles
 
 SKIP_REASONS = ("slow", "gap", "nonfinite", "no_history", "nonfinite_target")
@@ -68,10 +74,13 @@ class AdaptConfig:
     n_seed: int | None = None
     record: bool = False
     online: OnlineConfig = field(default_factory=OnlineConfig)
+    grip: GripMapConfig = field(default_factory=GripMapConfig)
 
     def __post_init__(self):
         if isinstance(self.online, dict):
             object.__setattr__(self, "online", OnlineConfig(**self.online))
+        if isinstance(self.grip, dict):
+            object.__setattr__(self, "grip", GripMapConfig(**self.grip))
         if self.update_period_s <= 0 or self.batch < 1 or self.history_s <= 0:
             raise ValueError("AdaptConfig needs update_period_s > 0, batch >= 1, history_s > 0")
 
@@ -85,6 +94,10 @@ class _JobResult:
     update_ms: float | None = None
     error: str | None = None
     recorded: tuple | None = None
+    grip: GripMap | None = None
+    speed: object | None = None  # the target-speed profile on the new grip map
+    grip_ms: float | None = None
+    grip_error: str | None = None
 
 
 @dataclass
@@ -153,21 +166,25 @@ class OnlineAdapter:
             maxlen=math.ceil(self.config.history_s * self.rate_hz) + 2
         )
         self._last_pose_t: float | None = None
-        self._prev_fresh: tuple[float, float] | None = None  # (stamp s, v_y m/s)
+        self._prev_fresh: tuple | None = None  # (stamp s, v_y m/s, arc length m or nan)
+        self._s_guess: float | None = None
         self._intervals: deque[float] = deque(maxlen=21)
         self._queue: list[tuple] = []
         self._future: Future | None = None
         self._submitted_at: float | None = None
         self._next_update_t: float | None = None
         self.counts: Counter = Counter({k: 0 for k in ("intervals", "queued", *SKIP_REASONS)})
-        self.updates: Counter = Counter({k: 0 for k in ("started", "done", "failed", "unchanged")})
+        keys = ("started", "done", "failed", "unchanged", "grip_updates", "grip_failed")
+        self.updates: Counter = Counter({k: 0 for k in keys})
         self.last_error: str | None = None
         self.update_ms: list[float] = []
         self.observe_ms: list[float] = []
+        self.grip_ms: list[float] = []
         self.job_ms: list[float] = []
         self.apply_delay_s: list[float] = []
         self.overhead_ms: list[float] = []
         self.pairs: dict[str, list] = {"t": [], "x": [], "y": []}
+        self.grip: GripMap | None = None
         self.gp_history: list[tuple[float, Predictor]] = [(-math.inf, self.initial_gp)]
 
     def reset(self, track) -> None:
@@ -179,6 +196,12 @@ class OnlineAdapter:
         self.controller.reset(track)
         self.dictionary = self._seeded()
         self._clear()
+        cfg = self.config.grip
+        mapping = getattr(getattr(self.controller, "config", None), "mapping", None)
+        mapping_lap = getattr(mapping, "enabled", False)  # the track grows: no fixed bins
+        if cfg.enabled and hasattr(self.controller, "set_grip") and not mapping_lap:
+            self.grip = GripMap(track.length, track.closed, road_mu_g(self.controller.params), cfg)
+            self.controller.set_grip(self.grip.copy(), self.controller.speed)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -186,6 +209,8 @@ class OnlineAdapter:
         x[0, 3] = 10.0
         self._residuals(x, np.zeros((1, 2)), x.copy(), np.array([0.1]))
         f = self.initial_gp.features.from_state(x, np.zeros((1, 2)))
+        if self.grip is not None:
+            self._grip_innovations(np.asarray(f), np.zeros((1, 2)))
         observe(self.dictionary, self.initial_gp, np.asarray(f), np.zeros((1, 2)))
         if self.dictionary.size:
             update(self.dictionary, self.initial_gp)
@@ -204,7 +229,7 @@ class OnlineAdapter:
             batch, self._queue = self._queue, []
             self.updates["started"] += 1
             self._submitted_at = None
-            self._apply(self._job(self.dictionary, self.gp, batch), math.inf)
+            self._apply(self._job(self.dictionary, self.gp, batch, self._grip_copy()), math.inf)
 
     def close(self) -> None:
         """Wait for a running job and stop the worker thread."""
@@ -239,7 +264,7 @@ class OnlineAdapter:
         pt = est.pose_time_s
         if math.isfinite(pt) and pt != self._last_pose_t:
             self._last_pose_t = pt
-            self._on_pose(pt, est.vy_mps)
+            self._on_pose(pt, est.vy_mps, self._arc_length(est))
         if self._next_update_t is None and math.isfinite(est.time_s):
             self._next_update_t = est.time_s + self.config.update_period_s
         due = self._next_update_t is not None and est.time_s >= self._next_update_t
@@ -261,11 +286,22 @@ class OnlineAdapter:
                 return row if stamp - row.t <= 1.0 / self.rate_hz + 1e-6 else None
         return None
 
-    def _on_pose(self, t1: float, vy1: float) -> None:
-        prev, self._prev_fresh = self._prev_fresh, (t1, vy1)
+    def _arc_length(self, est: StateEstimate) -> float:
+        """Arc length (m) of the pose for the grip map (nan without a map or pose)."""
+        track = None if self.grip is None else self.controller.track
+        if track is None:
+            return math.nan
+        if not (math.isfinite(est.x_m) and math.isfinite(est.y_m)):
+            return math.nan
+        s, _, _ = track.project(np.array([est.x_m, est.y_m]), s_guess=self._s_guess)
+        self._s_guess = s
+        return s
+
+    def _on_pose(self, t1: float, vy1: float, s1: float = math.nan) -> None:
+        prev, self._prev_fresh = self._prev_fresh, (t1, vy1, s1)
         if prev is None:
             return
-        t0, vy0 = prev
+        t0, vy0, s0 = prev
         dt = t1 - t0
         self.counts["intervals"] += 1
         if dt > 0:
@@ -285,7 +321,7 @@ class OnlineAdapter:
         if r0.vx < self.config.min_speed_mps:
             self.counts["slow"] += 1
             return
-        self._queue.append((*vals, t1))
+        self._queue.append((*vals, t1, s0 + 0.5 * r0.vx * dt))
         self.counts["queued"] += 1
 
     # ------------------------------------------------------------------ jobs
@@ -293,7 +329,7 @@ class OnlineAdapter:
         """Hand the queued pairs to a job; returns the seconds spent running it inline."""
         batch, self._queue = self._queue, []
         self.updates["started"] += 1
-        args = (self.dictionary, self.gp, batch)
+        args = (self.dictionary, self.gp, batch, self._grip_copy())
         self._submitted_at = now_s
         if self.config.background:
             if self._pool is None:
@@ -304,22 +340,36 @@ class OnlineAdapter:
         self._apply(self._job(*args), now_s)
         return time.perf_counter() - t0
 
-    def _residuals(self, x0, u, x1, dt):
-        """Physics one-step residuals in padded batches of ``config.batch`` rows."""
-        b, n = self.config.batch, len(x0)
-        arrays = (x0, u, x1, dt)
-        feats, ys = [], []
+    def _padded(self, fn, *arrays):
+        """``fn`` over rows in padded batches of ``config.batch`` (one compiled shape); its
+        outputs (tuples of row arrays) are concatenated."""
+        b, n = self.config.batch, len(arrays[0])
+        outs = []
         for lo in range(0, n, b):
             sl = slice(lo, min(lo + b, n))
             m = sl.stop - sl.start
             pad = [np.concatenate([a[sl], np.repeat(a[sl][-1:], b - m, 0)]) for a in arrays]
-            f, y = one_step_residuals(*pad, self.controller.params, self.initial_gp.features)
-            feats.append(f[:m])
-            ys.append(y[:m])
-        return np.concatenate(feats), np.concatenate(ys)
+            outs.append([np.asarray(o)[:m] for o in fn(*pad)])
+        return tuple(np.concatenate(col) for col in zip(*outs, strict=True))
 
-    def _job(self, dic: Dictionary, pred: Predictor, batch: list) -> _JobResult:
-        """Residuals -> observe -> update (worker thread or inline); never raises."""
+    def _residuals(self, x0, u, x1, dt):
+        """Physics one-step residuals (features, targets)."""
+        params, features = self.controller.params, self.initial_gp.features
+        return self._padded(lambda *a: one_step_residuals(*a, params, features), x0, u, x1, dt)
+
+    def _grip_innovations(self, f, y):
+        """Lateral-acceleration innovations against the initial GP-MPC model and their expected
+        variances (the initial GP's, with noise), for the grip map."""
+        gp = self.initial_gp
+        col = list(gp.features.output_state_indices).index(IVY)
+        mean, var = self._padded(lambda x: predict(gp, x, True), f)
+        return y[:, col] - mean[:, col], var[:, col]
+
+    def _job(
+        self, dic: Dictionary, pred: Predictor, batch: list, grip: GripMap | None = None
+    ) -> _JobResult:
+        """Residuals -> observe (-> grip map) -> update (worker thread or inline); never
+        raises. ``grip``: a copy of the map in use, updated here."""
         with self._lock:
             self._active_jobs += 1
             self.max_concurrent_jobs = max(self.max_concurrent_jobs, self._active_jobs)
@@ -341,6 +391,9 @@ class OnlineAdapter:
             res = _JobResult(
                 new_dic, None, int(np.count_nonzero(~ok)), (t1 - t0) * 1e3, recorded=recorded
             )
+            if grip is not None:
+                self._update_grip(res, grip, a, f, y, ok)
+                t1 = time.perf_counter()
             if new_dic.counts["added"] == dic.counts["added"]:
                 return res  # nothing new in the dictionary: the GP would not change
             try:
@@ -353,6 +406,22 @@ class OnlineAdapter:
             with self._lock:
                 self._active_jobs -= 1
 
+    def _update_grip(self, res: _JobResult, grip: GripMap, a, f, y, ok) -> None:
+        """The job's grip-map part: the batch's innovations into the map, and the target-speed
+        profile on the new map; an error is counted and leaves the map in use."""
+        t0 = time.perf_counter()
+        try:
+            use = ok & np.isfinite(a[:, 11])
+            if not np.any(use):
+                return
+            nu, r = self._grip_innovations(f[use], y[use])
+            grip.update(a[use, 11], a[use, 10], nu, r)
+            res.grip, res.speed = grip, self.controller.speed_target(grip)
+        except Exception as exc:  # counted; the map in use stays
+            res.grip, res.speed, res.grip_error = None, None, f"grip: {exc!r}"
+        finally:
+            res.grip_ms = (time.perf_counter() - t0) * 1e3
+
     def _apply(self, res: _JobResult, now_s: float) -> None:
         """Take a finished job's result (main thread): dictionary, counts, the new GP."""
         self.dictionary = res.dictionary
@@ -361,6 +430,15 @@ class OnlineAdapter:
             for key, v in zip(("t", "x", "y"), res.recorded, strict=True):
                 self.pairs[key].extend(v)
         self.observe_ms.append(res.observe_ms)
+        if res.grip_ms is not None:
+            self.grip_ms.append(res.grip_ms)
+        if res.grip_error is not None:
+            self.updates["grip_failed"] += 1
+            self.last_error = res.grip_error
+        elif res.grip is not None:
+            self.grip = res.grip
+            self.controller.set_grip(res.grip.copy(), res.speed)
+            self.updates["grip_updates"] += 1
         self.job_ms.append(res.observe_ms + (res.update_ms or 0.0))
         if res.update_ms is not None:
             self.update_ms.append(res.update_ms)
@@ -377,6 +455,9 @@ class OnlineAdapter:
                 self.gp_history.append((now_s, res.predictor))
         if self._submitted_at is not None and math.isfinite(now_s):
             self.apply_delay_s.append(now_s - self._submitted_at)
+
+    def _grip_copy(self) -> GripMap | None:
+        return None if self.grip is None else self.grip.copy()
 
     @property
     def busy(self) -> bool:
@@ -428,5 +509,7 @@ class OnlineAdapter:
             "apply_delay_s": percentiles(self.apply_delay_s, count=True),
             "step_overhead_ms": percentiles(self.overhead_ms, count=True),
             "max_concurrent_jobs": self.max_concurrent_jobs,
+            "grip_ms": percentiles(self.grip_ms, count=True),
+            "grip_map": None if self.grip is None else self.grip.summary(),
         }
         return stats

@@ -79,9 +79,16 @@ class Constraints:
 @dataclass(frozen=True)
 class Reference:
     """Target speed of the tracking cost: ``speed_caution`` x the QSS speed profile of the car
-    braking and driving within ``constraints.accel_min_mps2`` / ``accel_max_mps2`` (m/s^2)."""
+    braking and driving within ``constraints.accel_min_mps2`` / ``accel_max_mps2`` (m/s^2), on a
+    road of ``grip_caution`` x its tyres' friction coefficient.
+
+    ``speed_caution`` scales every speed, the straights' too; ``grip_caution`` g only the grip,
+    so corners run at sqrt(g) x their QSS speed (m v^2 kappa = g mu m g) and power-limited
+    straights keep theirs.
+    """
 
     speed_caution: float = 0.75
+    grip_caution: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -235,6 +242,7 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "constraints.stop_decel_mps2": c.stop_decel_mps2 > 0,
         "constraints.speed_max_mps": c.speed_max_mps >= 0,
         "reference.speed_caution": 0 < cfg.reference.speed_caution <= 1.2,
+        "reference.grip_caution": 0 < cfg.reference.grip_caution <= 1.2,
         "solver.sqp_iterations": s.sqp_iterations >= 1 and s.first_iterations >= 1,
         "solver.osqp_max_iter": s.osqp_max_iter >= 1,
         "solver.piqp_max_iter": s.piqp_max_iter >= 1,

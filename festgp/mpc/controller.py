@@ -21,6 +21,7 @@ Commands are clipped to the input bounds and checked finite before they leave.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 
@@ -119,12 +120,14 @@ class MPCController:
         # drives within the acceleration bounds (on grip alone it braked and drove far harder
         # than the bounds allow on FSG, and the MPC came into the corners too fast).
         c = cfg.constraints
-        self.qss_car = qss_car_from_params(
+        car = qss_car_from_params(
             params,
             max_brake_decel_mps2=-c.accel_min_mps2,
             max_drive_accel_mps2=c.accel_max_mps2,
         )
+        self.qss_car = dataclasses.replace(car, mu=car.mu * cfg.reference.grip_caution)
         self.track: Track | None = None
+        self.grip = None  # festgp.mpc.grip.GripMap, set by the online adapter
         self._reset_state()
 
     # ------------------------------------------------------------------ lifecycle
@@ -154,14 +157,33 @@ class MPCController:
     def reset(self, track: Track) -> None:
         """Use ``track`` (its whole centre line, or only what is seen when mapping)."""
         self.track = track
-        self.speed = SpeedTarget.build(
-            track,
+        self.grip = None
+        self.speed = self.speed_target()
+        self._reset_state()
+        self._warm_up()
+
+    def speed_target(self, grip=None) -> SpeedTarget:
+        """The target-speed profile of the current track, on the road of a grip map if given
+        (:class:`festgp.mpc.grip.GripMap`: mu scaled by its factor along the track)."""
+        mu_scale = None if grip is None else grip.factor(self.track.s)
+        return SpeedTarget.build(
+            self.track,
             self.qss_car,
             caution=self.config.reference.speed_caution,
             v_max_mps=self.ocp.v_max_mps,
+            mu_scale=mu_scale,
         )
-        self._reset_state()
-        self._warm_up()
+
+    def set_grip(self, grip, speed: SpeedTarget | None = None) -> None:
+        """Use a grip map (:mod:`festgp.mpc.grip`) from the next step on: each stage's friction
+        usage is scaled by its factor, and the target speed is ``speed`` (the profile
+        :meth:`speed_target` gives for this map, computed off the control loop) or computed
+        now. ``None`` goes back to the road the model assumes."""
+        if self.track is None:
+            raise ValueError("set_grip needs a track: call reset(track) first")
+        self.grip = grip
+        self.speed = speed if speed is not None else self.speed_target(grip)
+        self._prepared = None  # assembled on the previous map
 
     def _warm_up(self) -> None:
         """Compile the jitted parts now, not in the first control step."""
@@ -257,6 +279,10 @@ class MPCController:
         shift = np.zeros(NZ)
         shift[IX], shift[IY], shift[IS] = origin[0], origin[1], s_origin
         gp_info = self._tighten(zbar - shift, wbar, pstage) if self.tighten else {}
+        if self.grip is not None:
+            factor = self.grip.factor(zbar[1:, IS])
+            pstage[:, PFRIC] *= factor
+            gp_info["grip_factor_min"] = float(np.min(factor))
         return pstage, shift, gp_info
 
     def prepare(self) -> None:

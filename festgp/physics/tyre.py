@@ -15,7 +15,7 @@ them for the front and rear axle.
 from __future__ import annotations
 
 from festgp.physics.ops import JAX, Ops
-from festgp.pytree import pytree_dataclass, static
+from festgp.pytree import pytree_dataclass, replace, static
 
 
 def magic_formula(alpha, b, c, d, e, ops: Ops = JAX):
@@ -113,6 +113,18 @@ class MF52Lateral:
 
 
 TyreModel = LinearTyre | SimplePacejka | MF52Lateral
+
+
+def scaled_friction(tyre: TyreModel, scale) -> TyreModel:
+    """The same tyre on a road of ``scale`` x the grip: MF 5.2 scales LMUY (D_y; K_y stays, so
+    B_y = K_y / (C_y D_y) grows), the simple magic formula its mu; a linear tyre has no friction
+    limit and is returned as it is. ``scale`` may be a JAX tracer (grip-map sensitivities)."""
+    if isinstance(tyre, MF52Lateral):
+        return replace(tyre, lmuy=tyre.lmuy * scale)
+    if isinstance(tyre, SimplePacejka):
+        return replace(tyre, mu=tyre.mu * scale)
+    return tyre
+
 
 HOOSIER_R25B_12PSI = MF52Lateral(1.0, 2.93, 0.0, -0.59, 0.74, 60.66, 2.641, 1.0, fz0_n=667.0)
 """Hoosier R25B 18.0x7.5-10 at 12 psi on the test belt: the team's reference figures (car.md,

@@ -31,7 +31,7 @@ import numpy as np
 from festgp.physics.dynamic import floor_tyre_load, kinematic_velocity_derivatives
 from festgp.physics.ops import JAX
 from festgp.physics.params import Car, SteeringCalibration, load_car
-from festgp.physics.tyre import MF52Lateral, SimplePacejka
+from festgp.physics.tyre import scaled_friction
 from festgp.sim.config import PlantConfig
 
 # Body state indices (same order as the bicycle model's first six states).
@@ -84,15 +84,6 @@ class Plant(Protocol):
     def advance(self, a_cmd: float, delta_cmd: float, duration_s: float) -> StepOutput:
         """Hold the command for ``duration_s``; returns per-step ground truth (leading axis)."""
         ...
-
-
-def _scaled_friction(tyre, scale):
-    """The same tyre with its friction scaled (patches); a linear tyre has no friction limit."""
-    if isinstance(tyre, MF52Lateral):
-        return dataclasses.replace(tyre, lmuy=tyre.lmuy * scale)
-    if isinstance(tyre, SimplePacejka):
-        return dataclasses.replace(tyre, mu=tyre.mu * scale)
-    return tyre
 
 
 class PatchField(NamedTuple):
@@ -256,11 +247,11 @@ class DoubleTrackPlant:
         tyres = (p.tyre_front, p.tyre_front, p.tyre_rear, p.tyre_rear)
         cs, sn = jnp.cos(steer), jnp.sin(steer)
         fy0 = jnp.stack(
-            [_scaled_friction(t, mu[i]).lateral_force(alpha[i], fz[i]) for i, t in enumerate(tyres)]
+            [scaled_friction(t, mu[i]).lateral_force(alpha[i], fz[i]) for i, t in enumerate(tyres)]
         )
         if fx.combined_slip:
             peak = jnp.stack(
-                [_scaled_friction(t, mu[i]).peak_factor(fz[i]) for i, t in enumerate(tyres)]
+                [scaled_friction(t, mu[i]).peak_factor(fz[i]) for i, t in enumerate(tyres)]
             )
             fxw = jnp.clip(fxw, -0.98 * peak, 0.98 * peak)
             fyw = fy0 * jnp.sqrt(jnp.maximum(1.0 - (fxw / peak) ** 2, 1e-6))

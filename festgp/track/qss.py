@@ -57,78 +57,88 @@ class QSSCar:
         return 0.5 * self.air_density_kgpm3 * self.drag_area_m2 * v * v
 
 
-def cornering_speed_limit(kappa, car: QSSCar) -> np.ndarray:
+def cornering_speed_limit(kappa, car: QSSCar, mu_scale=1.0) -> np.ndarray:
     """Steady-cornering speed from m v^2 |kappa| = mu (m g + 0.5 rho ClA v^2), capped at v_max.
 
     v^2 = mu m g / (m |kappa| - mu 0.5 rho ClA); unbounded (so v_max) when the denominator <= 0.
+    ``mu_scale`` (scalar or one per curvature) scales the car's mu locally (a grip map).
     """
     k = np.abs(np.asarray(kappa, dtype=float))
-    denom = car.mass_kg * k - car.mu * 0.5 * car.air_density_kgpm3 * car.downforce_area_m2
+    mu = car.mu * np.asarray(mu_scale, dtype=float)
+    denom = car.mass_kg * k - mu * 0.5 * car.air_density_kgpm3 * car.downforce_area_m2
     with np.errstate(divide="ignore", invalid="ignore"):
-        v = np.where(
-            denom > 0.0, np.sqrt(car.mu * car.mass_kg * G / np.maximum(denom, 1e-300)), np.inf
-        )
+        v = np.where(denom > 0.0, np.sqrt(mu * car.mass_kg * G / np.maximum(denom, 1e-300)), np.inf)
     return np.minimum(v, car.v_max_mps)
 
 
-def _long_grip(car: QSSCar, v: float, k: float) -> float:
-    """Longitudinal force left on the friction circle while cornering at v on curvature k."""
-    total = car.grip_n(v)
+def _long_grip(car: QSSCar, v: float, k: float, m: float) -> float:
+    """Longitudinal force left on the friction circle (mu scaled by m) cornering at v on k."""
+    total = m * car.grip_n(v)
     lateral = car.mass_kg * v * v * k
     return math.sqrt(max(total * total - lateral * lateral, 0.0))
 
 
-def _accel(car: QSSCar, v: float, k: float) -> float:
+def _accel(car: QSSCar, v: float, k: float, m: float) -> float:
     """Forward acceleration: min(drive force, P / v, grip left) minus drag, over mass."""
     power_force = car.max_power_w / v if v > 1e-9 else math.inf
-    drive = min(car.max_drive_force_n, power_force, _long_grip(car, v, k))
+    drive = min(car.max_drive_force_n, power_force, _long_grip(car, v, k, m))
     return (drive - car.drag_n(v)) / car.mass_kg
 
 
-def _decel(car: QSSCar, v: float, k: float) -> float:
+def _decel(car: QSSCar, v: float, k: float, m: float) -> float:
     """Braking deceleration: min(brake limit, grip left) plus drag, over mass."""
-    brake = min(car.mass_kg * car.max_brake_decel_mps2, _long_grip(car, v, k))
+    brake = min(car.mass_kg * car.max_brake_decel_mps2, _long_grip(car, v, k, m))
     return (brake + car.drag_n(v)) / car.mass_kg
 
 
-def _pass(car, v_lim, kappa, ds, v0, rate) -> np.ndarray:
-    """One pass in the order given: integrates d(v^2)/ds = 2 rate(v, k) (midpoint rule)."""
+def _pass(car, v_lim, kappa, mu_scale, ds, v0, rate) -> np.ndarray:
+    """One pass in the order given: integrates d(v^2)/ds = 2 rate(v, k, m) (midpoint rule)."""
     v = np.empty(len(v_lim))
     v[0] = min(v0, v_lim[0])
     for i in range(len(v_lim) - 1):
         k_mid = 0.5 * (kappa[i] + kappa[i + 1])
+        m_mid = 0.5 * (mu_scale[i] + mu_scale[i + 1])
         w = v[i] * v[i]
-        w_mid = max(w + rate(car, v[i], kappa[i]) * ds, 0.0)
-        w_next = max(w + 2.0 * rate(car, math.sqrt(w_mid), k_mid) * ds, 0.0)
+        w_mid = max(w + rate(car, v[i], kappa[i], mu_scale[i]) * ds, 0.0)
+        w_next = max(w + 2.0 * rate(car, math.sqrt(w_mid), k_mid, m_mid) * ds, 0.0)
         v[i + 1] = min(math.sqrt(w_next), v_lim[i + 1])
     return v
 
 
 def speed_profile(
-    track: Track, car: QSSCar, v_start: float = 0.0, v_end: float | None = None
+    track: Track,
+    car: QSSCar,
+    v_start: float = 0.0,
+    v_end: float | None = None,
+    mu_scale=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """QSS speed v(s) at the track samples: min of the cornering limit, forward and backward passes.
 
     Forward: accelerate with what the friction circle leaves, the drive and power limits, less
     drag. Backward: brake likewise (drag helps). Closed tracks start both passes at the slowest
     cornering point (where the QSS speed equals the limit) and run a full lap; open tracks start
-    at ``v_start`` and end at ``v_end`` (None: free).
+    at ``v_start`` and end at ``v_end`` (None: free). ``mu_scale``: (n,) factors on the car's mu
+    at the track samples (a grip map; None: 1 everywhere), so the car also brakes before a
+    low-grip stretch.
     """
     kappa = np.abs(track.kappa)
-    v_lim = cornering_speed_limit(kappa, car)
+    m = np.ones(track.n) if mu_scale is None else np.asarray(mu_scale, dtype=float)
+    if m.shape != (track.n,) or not np.all(np.isfinite(m) & (m > 0.0)):
+        raise ValueError(f"mu_scale must hold {track.n} positive finite factors")
+    v_lim = cornering_speed_limit(kappa, car, m)
     ds = track.spacing
     if track.closed:
         i0 = int(np.argmin(v_lim))
         order = np.append(np.roll(np.arange(track.n), -i0), i0)
-        fwd = _pass(car, v_lim[order], kappa[order], ds, v_lim[i0], _accel)
+        fwd = _pass(car, v_lim[order], kappa[order], m[order], ds, v_lim[i0], _accel)
         back = order[::-1]
-        bwd = _pass(car, v_lim[back], kappa[back], ds, v_lim[i0], _decel)[::-1]
+        bwd = _pass(car, v_lim[back], kappa[back], m[back], ds, v_lim[i0], _decel)[::-1]
         v = np.empty(track.n)
         v[order[:-1]] = np.minimum(fwd, bwd)[:-1]
     else:
-        fwd = _pass(car, v_lim, kappa, ds, v_start, _accel)
+        fwd = _pass(car, v_lim, kappa, m, ds, v_start, _accel)
         v_final = v_lim[-1] if v_end is None else v_end
-        bwd = _pass(car, v_lim[::-1], kappa[::-1], ds, v_final, _decel)[::-1]
+        bwd = _pass(car, v_lim[::-1], kappa[::-1], m[::-1], ds, v_final, _decel)[::-1]
         v = np.minimum(fwd, bwd)
     return np.array(track.s), v
 
