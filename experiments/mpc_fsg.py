@@ -10,7 +10,8 @@ festgp's prediction vs the thesis's work-around (apply the 3rd or the 5th comman
 options (JSON, as ``festgp.mpc.config`` keys) for every variant, e.g. an ablation of one term.
 
 Writes results.json and prints a table (lap times, ratio to the QSS limit, cones, track-limit
-violations, max |e|, step times, fallbacks).
+violations, max |e|, the lap time of the MPC's target-speed profile itself, step times,
+fallbacks).
 """
 
 from __future__ import annotations
@@ -34,6 +35,12 @@ VARIANTS = {
 }
 
 
+def _profile_lap_time(track, v) -> float:
+    """Lap time (s) of driving the speed profile ``v`` at the track samples exactly (closed)."""
+    v = np.append(v, v[0]) if track.closed else np.asarray(v)
+    return float(np.sum(2.0 * track.spacing / (v[:-1] + v[1:])))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=Path("out/experiments/mpc_fsg"))
@@ -53,10 +60,13 @@ def main() -> None:
         qss = qss_reference(track, params)
         ctrl = MPCController(params, **{**args.mpc, **options})
         s, res = drive(track, ctrl, plant, args.laps, qss, seed=seed)
+        target_lap = _profile_lap_time(track, ctrl.speed.v_ref)
         laps = s["lap_times_s"]
         flying = laps[1:] if len(laps) > 1 else laps
         results[name] = {
             "qss_lap_time_s": qss,
+            "target_profile_lap_time_s": target_lap,
+            "target_profile_ratio_to_qss": target_lap / qss,
             "lap_times_s": laps,
             "best_ratio_to_qss": min(flying) / qss if flying else None,
             "mean_flying_ratio_to_qss": float(np.mean(flying)) / qss if flying else None,
@@ -73,7 +83,8 @@ def main() -> None:
             f"{name:>19}: laps {len(laps)}/{args.laps}, flying mean "
             f"{r['mean_flying_ratio_to_qss'] or float('nan'):.3f} x QSS ({qss:.2f} s), cones "
             f"{r['cones_hit']}, violations {r['track_limit_violations']}, max|e| "
-            f"{r['max_abs_lateral_error_m']:.2f} m, rms e {r['rms_lateral_error_m']:.2f} m, step "
+            f"{r['max_abs_lateral_error_m']:.2f} m, rms e {r['rms_lateral_error_m']:.2f} m, "
+            f"target profile {r['target_profile_ratio_to_qss']:.3f} x QSS, step "
             f"p99 {r['step_time_ms']['p99']:.2f} ms, aborted {r['aborted']}",
             flush=True,
         )
