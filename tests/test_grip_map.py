@@ -115,3 +115,16 @@ def test_the_mpc_scales_friction_usage_and_target_speed_by_the_map(params, track
     assert info["grip_factor_min"] == pytest.approx(0.7)
     c.set_grip(None)
     assert float(c.speed.profile(s_corner)) == pytest.approx(before)
+
+
+def test_the_grip_map_plot_is_written(track, tmp_path):
+    from festgp.sim.plots import plot_grip_map
+
+    grip = GripMap(track.length, track.closed, MU_G)
+    rng = np.random.default_rng(3)
+    s = rng.uniform(0.0, track.length, 3000)
+    _observe(grip, s, np.linspace(0.0, 60.0, len(s)), 0.0, rng)
+    _observe(grip, np.full(300, 40.0), np.linspace(60.0, 70.0, 300), 3.0, rng)
+    path = plot_grip_map(track, grip, tmp_path / "grip_map.png")
+    assert path.stat().st_size > 10_000
+    assert grip.summary()["min_at_m"] == pytest.approx(40.0, abs=grip.bin_m)

@@ -59,3 +59,45 @@ def plot_run(track, result, path: Path, title: str = "") -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def plot_grip_map(track, grip, path: Path) -> Path:
+    """The online adapter's grip map (:class:`festgp.mpc.grip.GripMap`): the track coloured by
+    the friction factor, and the factor and the unexpected lateral-acceleration sigma along the
+    arc length; returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    centres, factor, sigma = grip.centres_m, grip.mean, grip.sigma_mps2()
+    fig, (ax, a1) = plt.subplots(1, 2, figsize=(13, 5), gridspec_kw={"width_ratios": [1, 1.3]})
+    ax.plot(*track.left_boundary.T, color="0.6", lw=0.8)
+    ax.plot(*track.right_boundary.T, color="0.6", lw=0.8)
+    xy = np.asarray(track.interpolate(centres).xy).reshape(-1, 2)
+    sc = ax.scatter(xy[:, 0], xy[:, 1], c=factor, s=25, cmap="RdYlGn", vmin=grip.config.min_factor,
+                    vmax=1.0)  # fmt: skip
+    fig.colorbar(sc, ax=ax, label="friction factor", shrink=0.7)
+    ax.set_aspect("equal")
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Y (m)")
+    summary = grip.summary()
+    ax.set_title(
+        f"grip map: lowest {summary['min_factor']:.2f} at {summary['min_at_m']:.0f} m, "
+        f"{summary['observed']} observations",
+        fontsize=9,
+    )
+    a1.step(centres, factor, where="mid", color="tab:green", label="friction factor")
+    a1.set_ylim(min(grip.config.min_factor, float(factor.min())) - 0.02, 1.02)
+    a1.set_xlabel("arc length (m)")
+    a1.set_ylabel("friction factor")
+    a1.grid(alpha=0.3)
+    a2 = a1.twinx()
+    a2.step(centres, sigma, where="mid", color="tab:red", alpha=0.6, label="sigma")
+    a2.set_ylabel("unexpected lateral-acceleration sigma (m/s^2)")
+    lines = a1.get_lines() + a2.get_lines()
+    a1.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

@@ -19,7 +19,7 @@ from festgp.control.speed import qss_car_from_params
 from festgp.physics.params import load_car
 from festgp.sim.config import load_plant_config
 from festgp.sim.plant import DoubleTrackPlant, patches_from_track
-from festgp.sim.plots import plot_run
+from festgp.sim.plots import plot_grip_map, plot_run
 from festgp.sim.runner import GT_EXTRAS, RunResult, run_closed_loop, write_summary
 from festgp.track import lap_time, load_track
 
@@ -159,4 +159,7 @@ def simulate(
     result.summary["plant_file"] = config.source
     write_summary(result.summary, out)
     plot_run(track, result, out / "run.png")
+    grip = getattr(controller, "grip", None)  # the online adapter's grip map
+    if grip is not None:
+        plot_grip_map(track, grip, out / "grip_map.png")
     return result
