@@ -384,3 +384,15 @@ def test_friction_drop_grip_map_finds_the_patch_and_the_mpc_slows_down(drop_run_
     print(f"mean speed in the patch: first lap {first:.2f} m/s, second {last:.2f} m/s")
     print(f"mean speed elsewhere: first lap {out_first:.2f} m/s, second {out_last:.2f} m/s")
     assert last / first < out_last / out_first - 0.04
+
+
+def test_festgp_sim_writes_the_grip_map_of_the_online_gp_mpc(drop_gp, tmp_path):
+    from festgp.sim.session import simulate
+
+    opts = {**MPC_OPTIONS, "gp": drop_gp, "adapt": {"background": False}}
+    res = simulate(
+        "festgp-trackdrive", "gp-mpc-online", laps=1, plant_file="fest18_friction_drop",
+        out=tmp_path, controller_options=opts, record=False, show_progress=False,
+    )  # fmt: skip
+    assert (tmp_path / "grip_map.png").stat().st_size > 10_000
+    assert res.summary["controller_stats"]["adaptation"]["grip_map"]["observed"] > 100
