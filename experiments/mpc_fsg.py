@@ -26,6 +26,7 @@ from festgp.mpc.controller import MPCController
 from festgp.mpc.study import drive, make_plant
 from festgp.sim.session import qss_reference
 from festgp.track import load_track
+from festgp.track.qss import profile_lap_time
 
 FSG = Path(__file__).resolve().parents[2] / "shared/data/tracks/fssim/FSG.yaml"
 VARIANTS = {
@@ -33,12 +34,6 @@ VARIANTS = {
     "3rd command": {"delay": {"mode": "nth-command", "command_index": 2}},
     "5th command": {"delay": {"mode": "nth-command", "command_index": 4}},
 }
-
-
-def _profile_lap_time(track, v) -> float:
-    """Lap time (s) of driving the speed profile ``v`` at the track samples exactly (closed)."""
-    v = np.append(v, v[0]) if track.closed else np.asarray(v)
-    return float(np.sum(2.0 * track.spacing / (v[:-1] + v[1:])))
 
 
 def main() -> None:
@@ -60,7 +55,7 @@ def main() -> None:
         qss = qss_reference(track, params)
         ctrl = MPCController(params, **{**args.mpc, **options})
         s, res = drive(track, ctrl, plant, args.laps, qss, seed=seed)
-        target_lap = _profile_lap_time(track, ctrl.speed.v_ref)
+        target_lap = profile_lap_time(track, ctrl.speed.v_ref)
         laps = s["lap_times_s"]
         flying = laps[1:] if len(laps) > 1 else laps
         results[name] = {

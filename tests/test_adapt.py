@@ -372,7 +372,7 @@ def test_friction_drop_grip_map_finds_the_patch_and_the_mpc_slows_down(drop_run_
     speed and the friction usage follow the map). Measured: lowest factor 0.83 at 235 m, patch
     speed x0.97 from the first lap to the second, elsewhere x1.04 (the flying lap)."""
     ad, lap, s = drop_run_grip["adapter"], drop_run_grip["lap"], drop_run_grip["s"]
-    centres, factor = ad.grip.centres_m, ad.grip.mean
+    centres, factor = ad.grip.centres_m, ad.grip.factors
     table = [(round(c), round(f, 2)) for c, f in zip(centres, factor, strict=True)]
     print("grip map (s m, factor):", table)
     assert _inside(centres[np.argmin(factor)])

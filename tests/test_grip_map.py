@@ -26,7 +26,7 @@ def test_a_model_as_good_as_it_says_keeps_the_full_grip():
     assert grip.counts["observed"] == 20000
     assert np.all(np.abs(grip.nis() - 1.0) < 0.3)
     # beyond chance at z = 2 (one-sided, about 2 % of the bins): nearly all bins keep 1
-    assert np.mean(grip.mean == 1.0) > 0.9 and grip.mean.min() > 0.96
+    assert np.mean(grip.factors == 1.0) > 0.9 and grip.factors.min() > 0.96
 
 
 def test_an_unexpected_error_on_a_stretch_lowers_the_grip_there_by_the_tightening_law():
@@ -44,9 +44,9 @@ def test_an_unexpected_error_on_a_stretch_lowers_the_grip_there_by_the_tightenin
     inside = (grip.centres_m > 100.0) & (grip.centres_m < 150.0)
     sigma = grip.sigma_mps2()
     assert np.all(np.abs(sigma[inside] - 3.0) < 0.3)
-    assert np.allclose(grip.mean[inside], 1.0 / (1.0 + 2.0 * sigma[inside] / MU_G))
-    assert grip.mean[inside].max() < 0.8 < 0.97 < grip.mean[~inside].min()
-    assert grip.factor(125.0) == pytest.approx(float(np.mean(grip.mean[inside])), abs=0.02)
+    assert np.allclose(grip.factors[inside], 1.0 / (1.0 + 2.0 * sigma[inside] / MU_G))
+    assert grip.factors[inside].max() < 0.8 < 0.97 < grip.factors[~inside].min()
+    assert grip.factor(125.0) == pytest.approx(float(np.mean(grip.factors[inside])), abs=0.02)
     summary = grip.summary()
     assert 100.0 < summary["min_at_m"] < 150.0 and summary["bins_below_0.95"] == inside.sum()
 
@@ -63,8 +63,8 @@ def test_old_evidence_is_forgotten():
 
 def test_the_map_wraps_on_a_closed_track_and_copies_are_independent():
     grip = GripMap(100.0, True, MU_G)
-    grip.mean[:] = 1.0
-    grip.mean[0], grip.mean[-1] = 0.6, 0.8
+    grip.factors[:] = 1.0
+    grip.factors[0], grip.factors[-1] = 0.6, 0.8
     edge = grip.factor([0.0, 100.0, -100.0])
     assert np.allclose(edge, 0.7)  # half-way between the last and the first bin centre
     assert grip.factor(1.0e3 + 2.5) == pytest.approx(0.6)
@@ -104,7 +104,7 @@ def test_the_mpc_scales_friction_usage_and_target_speed_by_the_map(params, track
     grip = GripMap(track.length, track.closed, MU_G)
     near = np.abs((grip.centres_m - s_corner + 0.5 * track.length) % track.length
                   - 0.5 * track.length) < 20.0  # fmt: skip
-    grip.mean[near] = 0.7
+    grip.factors[near] = 0.7
     before = float(c.speed.profile(s_corner))
     c.set_grip(grip)
     assert float(c.speed.profile(s_corner)) / before == pytest.approx(np.sqrt(0.7), rel=0.04)

@@ -20,15 +20,15 @@ there is the lateral-acceleration standard deviation
     sigma_b = sqrt(max(NIS_b - 1 - z sqrt(2 / n_b), 0) R_b)     (m/s^2; R_b the bin's mean R)
 
 with z = ``significance`` (without it, a perfect model's NIS scatter alone took 4 % of the grip
-in some bins).
+in some bins). The map's factor on the friction usage is the law of the GP-variance tightening
+(:func:`festgp.mpc.uncertainty.friction_factor`): lambda_b = 1 / (1 + k sigma_b / (mu g)), at
+least ``min_factor``.
 
-and the map's factor on the friction usage is the same law as the GP-variance tightening
-(:func:`festgp.mpc.uncertainty.tightening`): lambda_b = 1 / (1 + k sigma_b / (mu g)), at least
-``min_factor``. Why not an extended Kalman filter on a friction scale: measured on the friction
-drop of ``data/plants/fest18_friction_drop.yaml``, the signed evidence of a uniform friction
-scale pointed the wrong way in half of the patch (the plant's rear slides under combined slip,
-which the single-track model cannot tell from more front grip), while the NIS rose from 0.4-1.0
-to 2.8-4.2 there and stayed at 0.5-2.0 elsewhere.
+Why not an extended Kalman filter on a friction scale: measured on the friction drop of
+``data/plants/fest18_friction_drop.yaml``, the signed evidence of a uniform friction scale pointed
+the wrong way in half of the patch (the plant's rear slides under combined slip, which the
+single-track model cannot tell from more front grip), while the NIS rose from 0.4-1.0 to 2.8-4.2
+there and stayed at 0.5-2.0 elsewhere.
 
 The MPC uses the map twice (:meth:`festgp.mpc.controller.MPCController.set_grip`): each stage's
 friction usage is scaled by lambda(s_k), and the target speed is the QSS profile on a road of
@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-G_MPS2 = 9.81
+from festgp.mpc.uncertainty import friction_factor
 
 
 @dataclass(frozen=True)
@@ -88,11 +88,11 @@ class GripMap:
         self.r_sum = np.zeros(n)  # discounted sum of R (m^2/s^4)
         self.t_last = np.full(n, np.nan)
         self.counts = {"observed": 0, "nonfinite": 0}
-        self.mean = np.ones(n)  # the factor lambda per bin
+        self.factors = np.ones(n)  # lambda per bin
 
     @property
     def n_bins(self) -> int:
-        return len(self.mean)
+        return len(self.factors)
 
     @property
     def centres_m(self) -> np.ndarray:
@@ -101,7 +101,7 @@ class GripMap:
     def copy(self) -> GripMap:
         new = GripMap.__new__(GripMap)
         new.__dict__.update(self.__dict__)
-        for key in ("weight", "nis_sum", "r_sum", "t_last", "mean"):
+        for key in ("weight", "nis_sum", "r_sum", "t_last", "factors"):
             setattr(new, key, getattr(self, key).copy())
         new.counts = dict(self.counts)
         return new
@@ -114,7 +114,7 @@ class GripMap:
     def factor(self, s_m) -> np.ndarray:
         """lambda at arc length(s) ``s_m``: linear between bin centres (wraps on a closed track)."""
         s = np.asarray(s_m, dtype=float)
-        c, m = self.centres_m, self.mean
+        c, m = self.centres_m, self.factors
         if self.closed:
             s = np.mod(s, self.length_m)
             c = np.concatenate([[c[-1] - self.length_m], c, [c[0] + self.length_m]])
@@ -148,22 +148,21 @@ class GripMap:
                 self.weight[b] *= keep
                 self.nis_sum[b] *= keep
                 self.r_sum[b] *= keep
-            self.t_last[b] = ti if not np.isfinite(self.t_last[b]) else max(ti, self.t_last[b])
+            self.t_last[b] = np.fmax(self.t_last[b], ti)  # fmax: nan (never seen) gives ti
             self.weight[b] += 1.0
             self.nis_sum[b] += nui * nui / ri
             self.r_sum[b] += ri
             self.counts["observed"] += 1
-        factor = 1.0 / (1.0 + cfg.sigmas * self.sigma_mps2() / self.mu_g)
-        self.mean = np.maximum(factor, cfg.min_factor)
+        self.factors = friction_factor(self.sigma_mps2(), self.mu_g, cfg.sigmas, cfg.min_factor)
 
     def summary(self) -> dict:
         """Lowest factor and where, bins below 0.95, and the counts (for summary.json)."""
-        i = int(np.argmin(self.mean))
+        i = int(np.argmin(self.factors))
         return {
             "bin_m": self.bin_m,
-            "min_factor": float(self.mean[i]),
+            "min_factor": float(self.factors[i]),
             "min_at_m": float(self.centres_m[i]),
             "max_sigma_mps2": float(np.max(self.sigma_mps2())),
-            "bins_below_0.95": int(np.sum(self.mean < 0.95)),
+            "bins_below_0.95": int(np.sum(self.factors < 0.95)),
             **self.counts,
         }

@@ -63,6 +63,14 @@ def road_mu_g(params) -> float:
     return G_MPS2 * float(vp.tyre_front.peak_factor(fz)) / fz
 
 
+def friction_factor(ay_std_mps2, mu_g_mps2: float, sigmas: float, min_factor: float):
+    """Friction-usage factor 1 / (1 + sigmas ay_std / (mu g)), at least ``min_factor``: the
+    admissible acceleration lowered by ``sigmas`` standard deviations of the lateral
+    acceleration the model may be wrong by (m/s^2)."""
+    ay_std = np.asarray(ay_std_mps2, dtype=float)
+    return np.maximum(1.0 / (1.0 + sigmas * ay_std / mu_g_mps2), min_factor)
+
+
 def tightening(
     std_ec, std_vy, std_r, vx, cfg: Uncertainty, lateral_max: float, mu_g: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -72,5 +80,5 @@ def tightening(
     margin = np.minimum(cfg.track_sigmas * std_ec, cfg.max_margin_m)
     lat = np.minimum(cfg.lateral_sigmas * std_vy, cfg.max_lateral_fraction * lateral_max)
     ay_std = np.abs(np.asarray(vx, dtype=float)) * std_r
-    fric = np.maximum(1.0 / (1.0 + cfg.friction_sigmas * ay_std / mu_g), cfg.min_friction_factor)
+    fric = friction_factor(ay_std, mu_g, cfg.friction_sigmas, cfg.min_friction_factor)
     return margin, lat, fric

@@ -118,7 +118,7 @@ TyreModel = LinearTyre | SimplePacejka | MF52Lateral
 def scaled_friction(tyre: TyreModel, scale) -> TyreModel:
     """The same tyre on a road of ``scale`` x the grip: MF 5.2 scales LMUY (D_y; K_y stays, so
     B_y = K_y / (C_y D_y) grows), the simple magic formula its mu; a linear tyre has no friction
-    limit and is returned as it is. ``scale`` may be a JAX tracer (grip-map sensitivities)."""
+    limit and is returned as it is (the simulator's friction patches)."""
     if isinstance(tyre, MF52Lateral):
         return replace(tyre, lmuy=tyre.lmuy * scale)
     if isinstance(tyre, SimplePacejka):

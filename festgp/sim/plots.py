@@ -70,7 +70,7 @@ def plot_grip_map(track, grip, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    centres, factor, sigma = grip.centres_m, grip.mean, grip.sigma_mps2()
+    centres, factor, sigma = grip.centres_m, grip.factors, grip.sigma_mps2()
     fig, (ax, a1) = plt.subplots(1, 2, figsize=(13, 5), gridspec_kw={"width_ratios": [1, 1.3]})
     ax.plot(*track.left_boundary.T, color="0.6", lw=0.8)
     ax.plot(*track.right_boundary.T, color="0.6", lw=0.8)

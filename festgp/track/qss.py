@@ -144,8 +144,14 @@ def speed_profile(
 
 
 def lap_time(track: Track, car: QSSCar, v_start: float = 0.0, v_end: float | None = None) -> float:
-    """Time (s) to cover the track at the QSS speed profile: sum of 2 ds / (v_i + v_i+1)."""
-    _, v = speed_profile(track, car, v_start, v_end)
+    """Time (s) to cover the track at the QSS speed profile (:func:`profile_lap_time`)."""
+    return profile_lap_time(track, speed_profile(track, car, v_start, v_end)[1])
+
+
+def profile_lap_time(track: Track, v) -> float:
+    """Time (s) to cover the track at speeds ``v`` at its samples: sum of 2 ds / (v_i + v_i+1)
+    (a closed track back to its first sample); inf where the car would stand still."""
+    v = np.asarray(v, dtype=float)
     if track.closed:
         v = np.append(v, v[0])
     v_sum = v[:-1] + v[1:]
