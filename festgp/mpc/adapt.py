@@ -408,15 +408,19 @@ class OnlineAdapter:
 
     def _update_grip(self, res: _JobResult, grip: GripMap, a, f, y, ok) -> None:
         """The job's grip-map part: the batch's innovations into the map, and the target-speed
-        profile on the new map; an error is counted and leaves the map in use."""
+        profile on the new map when its factors changed (``res.speed`` None: the controller
+        keeps the map and the profile it has); an error is counted and leaves the map in use."""
         t0 = time.perf_counter()
         try:
             use = ok & np.isfinite(a[:, 11])
             if not np.any(use):
                 return
             nu, r = self._grip_innovations(f[use], y[use])
+            before = grip.factors
             grip.update(a[use, 11], a[use, 10], nu, r)
-            res.grip, res.speed = grip, self.controller.speed_target(grip)
+            res.grip = grip
+            if not np.array_equal(grip.factors, before):
+                res.speed = self.controller.speed_target(grip)
         except Exception as exc:  # counted; the map in use stays
             res.grip, res.speed, res.grip_error = None, None, f"grip: {exc!r}"
         finally:
@@ -437,8 +441,9 @@ class OnlineAdapter:
             self.last_error = res.grip_error
         elif res.grip is not None:
             self.grip = res.grip
-            self.controller.set_grip(res.grip.copy(), res.speed)
             self.updates["grip_updates"] += 1
+            if res.speed is not None:  # new factors (set_grip drops the preparation)
+                self.controller.set_grip(res.grip.copy(), res.speed)
         self.job_ms.append(res.observe_ms + (res.update_ms or 0.0))
         if res.update_ms is not None:
             self.update_ms.append(res.update_ms)
