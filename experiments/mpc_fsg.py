@@ -6,7 +6,9 @@ festgp's prediction vs the thesis's work-around (apply the 3rd or the 5th comman
 
 ``--seeds``: the sensor-noise seeds of the plant; each variant runs once per seed (results keyed
 ``"<variant> seed <k>"``), since one closed-loop run is a single sample of a chaotic process.
-``--variants predict``: only some delay handlings. ``--mpc '{"constraints": {...}}'``: MPC
+``--variants predict``: only some delay handlings. ``--vehicle FILE``: the MPC's car (e.g.
+the parameters ``festgp fit`` identified from logged laps; the QSS reference stays the plant's
+nominal car). ``--mpc '{"constraints": {...}}'``: MPC
 options (JSON, as ``festgp.mpc.config`` keys) for every variant, e.g. an ablation of one term.
 
 Writes results.json and prints a table (lap times, ratio to the QSS limit, cones, track-limit
@@ -24,6 +26,7 @@ import numpy as np
 
 from festgp.mpc.controller import MPCController
 from festgp.mpc.study import drive, make_plant
+from festgp.physics.params import load_car
 from festgp.sim.session import qss_reference
 from festgp.track import load_track
 from festgp.track.qss import profile_lap_time
@@ -43,23 +46,37 @@ def main() -> None:
     ap.add_argument("--track", default=str(FSG))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    ap.add_argument("--plant", default="fest18_real", help="plant config (name or YAML path)")
     ap.add_argument("--mpc", type=json.loads, default={}, help="MPC options as JSON")
+    ap.add_argument(
+        "--vehicle",
+        type=Path,
+        default=None,
+        help="the MPC's vehicle YAML (e.g. a festgp fit result); default: the plant's nominal car",
+    )
     args = ap.parse_args()
     track = load_track(args.track)
     results = {}
     runs = [(v, VARIANTS[v], seed) for seed in args.seeds for v in args.variants]
     for variant, options, seed in runs:
         name = variant if len(args.seeds) == 1 else f"{variant} seed {seed}"
-        plant = make_plant(track)
+        plant = make_plant(track, args.plant)
         params = plant.car.params
         qss = qss_reference(track, params)
-        ctrl = MPCController(params, **{**args.mpc, **options})
+        model = params if args.vehicle is None else load_car(args.vehicle).params
+        delay = {**args.mpc.get("delay", {}), **options["delay"]}  # --mpc's delay keys stay
+        ctrl = MPCController(model, **{**args.mpc, "delay": delay})
         s, res = drive(track, ctrl, plant, args.laps, qss, seed=seed)
-        target_lap = profile_lap_time(track, ctrl.speed.v_ref)
+        target_lap = profile_lap_time(ctrl.track, ctrl.speed.v_ref)  # the path it follows
+        # The QSS lap of the path the MPC follows: the centre line's, or a racing line's.
+        path_qss = qss if ctrl.track is track else qss_reference(ctrl.track, params)
         laps = s["lap_times_s"]
         flying = laps[1:] if len(laps) > 1 else laps
         results[name] = {
             "qss_lap_time_s": qss,
+            "path": ctrl.track.name,
+            "path_qss_lap_time_s": path_qss,
+            "mean_flying_ratio_to_path_qss": float(np.mean(flying)) / path_qss if flying else None,
             "target_profile_lap_time_s": target_lap,
             "target_profile_ratio_to_qss": target_lap / qss,
             "lap_times_s": laps,
@@ -76,7 +93,9 @@ def main() -> None:
         r = results[name]
         print(
             f"{name:>19}: laps {len(laps)}/{args.laps}, flying mean "
-            f"{r['mean_flying_ratio_to_qss'] or float('nan'):.3f} x QSS ({qss:.2f} s), cones "
+            f"{r['mean_flying_ratio_to_qss'] or float('nan'):.3f} x QSS ({qss:.2f} s; "
+            f"{r['mean_flying_ratio_to_path_qss'] or float('nan'):.3f} x its path's "
+            f"{path_qss:.2f} s), cones "
             f"{r['cones_hit']}, violations {r['track_limit_violations']}, max|e| "
             f"{r['max_abs_lateral_error_m']:.2f} m, rms e {r['rms_lateral_error_m']:.2f} m, "
             f"target profile {r['target_profile_ratio_to_qss']:.3f} x QSS, step "

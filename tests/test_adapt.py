@@ -257,7 +257,7 @@ over the x0.7 patch slides off the track before anything can adapt; at 0.65 the 
 patch so calmly that the initial GP's error there (1.0 m/s^2) is hardly above the rest (0.8), and
 adaptation has nothing to show."""
 MPC_OPTIONS = {
-    "reference": {"speed_caution": CAUTION, "grip_caution": 1.0},
+    "reference": {"speed_caution": CAUTION, "grip_caution": 1.0, "path": "centre"},
     "solver": {"time_budget_ms": 200.0},
 }
 """A wide solver time budget: the runs do not depend on the load of the test machine."""

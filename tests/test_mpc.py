@@ -513,3 +513,40 @@ def test_linear_model_matches_the_dynamic_model_at_small_slip(params):
     lin = np.asarray(linear_bicycle(x, u, params))
     dyn = np.asarray(dynamic_bicycle(x, u, params))
     np.testing.assert_allclose(lin[4:6], dyn[4:6], rtol=0.1, atol=0.05)
+
+
+def test_racing_line_path_is_followed_within_the_real_track(params, track):
+    """reference.path racing-line: the MPC's path is the track's minimum-curvature line (the
+    track bounds it plans against stay the cones'), its target profile is faster than the
+    centre line's, and a step from the start gives a finite command in bounds."""
+    from festgp.track.qss import profile_lap_time
+
+    c = MPCController(params, reference={"path": "racing-line", "racing_line_margin_m": 1.5})
+    c.reset(track)
+    assert c.track is not track and "racing line" in c.track.name
+    centre = MPCController(params)
+    centre.reset(track)
+    lap_line = profile_lap_time(c.track, c.speed.v_ref)
+    assert lap_line < 0.97 * profile_lap_time(track, centre.speed.v_ref)
+    cmd = c.step(_estimate(track))
+    assert _in_bounds(c, cmd)
+    with pytest.raises(MPCConfigError, match=r"reference\.path"):
+        MPCController(params, reference={"path": "apex"})
+
+
+def test_actuator_lag_counts_as_dead_time(params, track):
+    """delay.actuator_time_constant_s adds to the dead time the prediction covers: from a pose
+    0.1 s old, the plan starts 0.1 + 0.15 + tau after it (FSG: without the 50 ms lag in the
+    prediction the car ran 1.2 m wide of a racing line at corner exits)."""
+    horizons = {}
+    for tau in (0.0, 0.05):
+        c = MPCController(params, delay={"actuation_s": 0.15, "actuator_time_constant_s": tau})
+        assert c.config.delay.steering_delay_s == pytest.approx(0.15 + tau)
+        c.reset(track)
+        cmd = c.step(_estimate(track, t=1.0))
+        assert _in_bounds(c, cmd)
+        horizons[tau] = cmd.info["predicted_s"]
+    assert horizons[0.0] == pytest.approx(0.25, abs=0.011)
+    assert horizons[0.05] == pytest.approx(0.30, abs=0.011)
+    with pytest.raises(MPCConfigError, match="actuator_time_constant_s"):
+        MPCController(params, delay={"actuator_time_constant_s": -0.01})

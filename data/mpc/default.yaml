@@ -30,12 +30,19 @@ constraints:
   friction_long_ratio: 1.0
   power_limit: true
   stop_decel_mps2: 6.0
-# Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.68 x the
-# tyres' grip: corners at sqrt(0.68) = 0.82 x their QSS speed, straights at full power.
-# FSG, fest18_real, 10 laps x seeds 0-5 (experiments/mpc_fsg.py): 1.283-1.284 x QSS, no cone, no
-# violation; 0.70 hit 2 cones in 3 laps (seeds 0, 1). The speed caution 0.825 it replaces (every
-# speed x 0.825, the same corner speeds) gave 1.317-1.318 x QSS.
-reference: {speed_caution: 1.0, grip_caution: 0.68}
+# Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.70 x the
+# tyres' grip (corners at sqrt(0.70) = 0.84 x their QSS speed, straights at full power), along the
+# minimum-curvature racing line (festgp/track/raceline.py) at least 1.2 m from a corner's inner
+# cones and 1.6 m from its outer ones (a car runs wide at the exit): its QSS lap on FSG is 0.88 x
+# the centre line's. FSG, fest18_real, 3 laps, seeds 0 and 1 (experiments/mpc_fsg.py): 1.111 x
+# the centre line's QSS lap, no cone, no violation; grip 0.74 with margins 1.3 / 1.7: 1.11, one
+# cone per run. On the centre line (path: centre) grip 0.68 gave 1.284 (10 laps x 6 seeds).
+reference:
+  speed_caution: 1.0
+  grip_caution: 0.70
+  path: racing-line
+  racing_line_margin_m: 1.2
+  racing_line_outside_margin_m: 1.6
 solver:
   sqp_iterations: 1
   first_iterations: 8
@@ -71,7 +78,12 @@ solver:
   first_time_budget_ms: 1000.0
   max_shift_fallbacks: 5
   brake_decel_mps2: 4.0
-delay: {mode: predict, actuation_s: 0.15, command_index: 4, prediction_dt_s: 0.01, max_pose_age_s: 0.5}
+# The steering answers 150 ms late (thesis 5.2.9) and then follows as a first-order lag; its time
+# constant is the plant's assumed 50 ms (data/plants/fest18_real.yaml: measure it on the car, a
+# step of the rack command). Predicted as 50 ms more dead time: without it the car ran up to 1.2 m
+# wide of a racing line at FSG's corner exits and hit cones (the plan expected to come back).
+delay: {mode: predict, actuation_s: 0.15, actuator_time_constant_s: 0.05, command_index: 4,
+        prediction_dt_s: 0.01, max_pose_age_s: 0.5}
 mapping: {enabled: false, horizon_m: 15.0, target_speed_mps: 12.0}   # thesis 5.2.4: 15 m of centre line
 # GP-MPC only (festgp sim --controller gp-mpc --gp FILE): limits tightened by the GP variance
 # propagated along the plan (festgp/mpc/uncertainty.py); "enabled: false" = GP mean only.

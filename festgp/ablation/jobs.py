@@ -21,8 +21,10 @@ SUMMARY_KEYS = (
 
 def controller_options(controller: str, caution: float, gp: str | None) -> dict:
     """Options of festgp.sim.session.make_controller for one ablation controller."""
-    # The ablation's caution scales the whole QSS profile (the road's grip as the model has it).
-    opts: dict = {"reference": {"speed_caution": float(caution), "grip_caution": 1.0}}
+    # The ablation's caution scales the whole QSS profile (the road's grip as the model has it)
+    # of the centre line: the cautions were chosen there, and every controller drives the same path.
+    ref = {"speed_caution": float(caution), "grip_caution": 1.0, "path": "centre"}
+    opts: dict = {"reference": ref}
     if controller != "mpc":
         opts["gp"] = gp
     return opts

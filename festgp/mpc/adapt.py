@@ -200,7 +200,8 @@ class OnlineAdapter:
         mapping = getattr(getattr(self.controller, "config", None), "mapping", None)
         mapping_lap = getattr(mapping, "enabled", False)  # the track grows: no fixed bins
         if cfg.enabled and hasattr(self.controller, "set_grip") and not mapping_lap:
-            self.grip = GripMap(track.length, track.closed, road_mu_g(self.controller.params), cfg)
+            path = self.controller.track  # the path the controller follows (a racing line?)
+            self.grip = GripMap(path.length, path.closed, road_mu_g(self.controller.params), cfg)
             self.controller.set_grip(self.grip.copy(), self.controller.speed)
         self._warm_up()
 

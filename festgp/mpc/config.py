@@ -85,10 +85,20 @@ class Reference:
     ``speed_caution`` scales every speed, the straights' too; ``grip_caution`` g only the grip,
     so corners run at sqrt(g) x their QSS speed (m v^2 kappa = g mu m g) and power-limited
     straights keep theirs.
+
+    ``path``: the path the MPC follows on a known track: ``centre`` (the centre line) or
+    ``racing-line`` (the minimum-curvature line of :mod:`festgp.track.raceline`, at least
+    ``racing_line_margin_m`` from a corner's inner boundary and ``racing_line_outside_margin_m``
+    from its outer one, where a car that runs wide at the exit goes; its larger radii give
+    higher corner speeds at the same grip). The track bounds stay the cones'. A mapping lap
+    follows the centre line (the path is not known far enough ahead to shape a line).
     """
 
     speed_caution: float = 0.75
     grip_caution: float = 1.0
+    path: str = "centre"
+    racing_line_margin_m: float = 1.5
+    racing_line_outside_margin_m: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -139,18 +149,31 @@ class Solver:
 
 @dataclass(frozen=True)
 class Delay:
-    """Delay handling: ``predict`` the state over latency + ``actuation_s`` from the commands
-    already sent (festgp), apply plan command ``command_index`` (the thesis work-around, 3 or 5),
-    or ``none``."""
+    """Delay handling: ``predict`` the state over latency + the steering's delay from the
+    commands already sent (festgp), apply plan command ``command_index`` (the thesis
+    work-around, 3 or 5), or ``none``.
+
+    The steering's delay is its dead time ``actuation_s`` plus the time constant
+    ``actuator_time_constant_s`` of the first-order lag that follows it: below 1/tau a lag
+    1/(1 + tau s) acts as a dead time e^(-tau s) (the first-order-plus-dead-time model of process
+    control), and the model has no state for it, so the prediction and the plan take it as that
+    much more dead time (:attr:`steering_delay_s`).
+    """
 
     mode: str = "predict"
     actuation_s: float = 0.15
+    actuator_time_constant_s: float = 0.0
     command_index: int = 4  # 0-based: 4 is the thesis's "5th command" (250 ms)
     prediction_dt_s: float = 0.01
     max_pose_age_s: float = 0.5
     # ``predict``: the estimate's v_x and r marked fresh (wheel speeds, IMU: measured at its
     # time, not the pose's) are taken at that time (DelayPredictor.predict, ``fresh``)
     fresh_velocities: bool = True
+
+    @property
+    def steering_delay_s(self) -> float:
+        """Effective dead time (s) from a steering command to the wheels."""
+        return self.actuation_s + self.actuator_time_constant_s
 
 
 @dataclass(frozen=True)
@@ -216,6 +239,7 @@ CHOICES = {
     "delay.mode": ("predict", "nth-command", "none"),
     "solver.qp_solver": ("piqp", "osqp"),
     "solver.feedback": ("qp", "advanced-step"),
+    "reference.path": ("centre", "racing-line"),
 }
 
 
@@ -227,7 +251,7 @@ def validate(cfg: MPCConfig, path: Path) -> None:
             obj = getattr(obj, part)
         if obj not in options:
             raise MPCConfigError(path, f"must be one of {list(options)}, got {obj!r}", name)
-    h, c, s, d = cfg.horizon, cfg.constraints, cfg.solver, cfg.delay
+    h, c, s, d, ref = cfg.horizon, cfg.constraints, cfg.solver, cfg.delay, cfg.reference
     checks = {
         "rate_hz": cfg.rate_hz > 0,
         "horizon.steps": h.steps >= 2,
@@ -243,6 +267,8 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "constraints.speed_max_mps": c.speed_max_mps >= 0,
         "reference.speed_caution": 0 < cfg.reference.speed_caution <= 1.2,
         "reference.grip_caution": 0 < cfg.reference.grip_caution <= 1.2,
+        "reference.racing_line_margin_m": 0 <= ref.racing_line_margin_m < 10,
+        "reference.racing_line_outside_margin_m": 0 <= ref.racing_line_outside_margin_m < 10,
         "solver.sqp_iterations": s.sqp_iterations >= 1 and s.first_iterations >= 1,
         "solver.osqp_max_iter": s.osqp_max_iter >= 1,
         "solver.piqp_max_iter": s.piqp_max_iter >= 1,
@@ -257,6 +283,7 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "solver.advanced_step_release_tolerance": s.advanced_step_release_tolerance >= 0,
         "solver.max_plan_slack": s.max_plan_slack > 0,
         "delay.actuation_s": d.actuation_s >= 0,
+        "delay.actuator_time_constant_s": d.actuator_time_constant_s >= 0,
         "delay.command_index": 0 <= d.command_index < h.steps,
         "delay.prediction_dt_s": d.prediction_dt_s > 0,
         "mapping.horizon_m": cfg.mapping.horizon_m > 0,

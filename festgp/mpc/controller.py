@@ -61,6 +61,7 @@ from festgp.physics.ops import NUMPY
 from festgp.physics.params import VehicleParams
 from festgp.stats import percentiles
 from festgp.track.geometry import Track
+from festgp.track.raceline import racing_line
 
 TWO_PI = 2.0 * math.pi
 
@@ -155,7 +156,12 @@ class MPCController:
         self._prepared = None  # assembled with the previous GP
 
     def reset(self, track: Track) -> None:
-        """Use ``track`` (its whole centre line, or only what is seen when mapping)."""
+        """Use ``track`` (its whole centre line, or only what is seen when mapping). With
+        ``reference.path: racing-line`` on a known track, the MPC follows that track's
+        minimum-curvature line instead (``self.track`` is then the track re-centred on it)."""
+        ref = self.config.reference
+        if ref.path == "racing-line" and not self.config.mapping.enabled:
+            track = racing_line(track, ref.racing_line_margin_m, ref.racing_line_outside_margin_m)
         self.track = track
         self.grip = None
         self.speed = self.speed_target()
@@ -402,7 +408,7 @@ class MPCController:
                 if est.yaw_rate_fresh:
                     now[IR] = est.yaw_rate_radps
             x0, predicted_s = self.predictor.predict(
-                x_est, est.pose_time_s, est.time_s, dcfg.actuation_s, self.buffer, now
+                x_est, est.pose_time_s, est.time_s, dcfg.steering_delay_s, self.buffer, now
             )
             x0[IDELTA] = est.delta_cmd_rad
         s0 = self._project(x0[:2])
