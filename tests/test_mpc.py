@@ -524,8 +524,9 @@ def test_racing_line_path_is_followed_within_the_real_track(params, track):
     c = MPCController(params, reference={"path": "racing-line", "racing_line_margin_m": 1.5})
     c.reset(track)
     assert c.track is not track and "racing line" in c.track.name
-    centre = MPCController(params)
+    centre = MPCController(params, reference={"path": "centre"})
     centre.reset(track)
+    assert centre.track is track
     lap_line = profile_lap_time(c.track, c.speed.v_ref)
     assert lap_line < 0.97 * profile_lap_time(track, centre.speed.v_ref)
     cmd = c.step(_estimate(track))
@@ -550,3 +551,13 @@ def test_actuator_lag_counts_as_dead_time(params, track):
     assert horizons[0.05] == pytest.approx(0.30, abs=0.011)
     with pytest.raises(MPCConfigError, match="actuator_time_constant_s"):
         MPCController(params, delay={"actuator_time_constant_s": -0.01})
+
+
+def test_no_racing_line_falls_back_to_the_centre_line(params):
+    """A layout without a racing line (skidpad) keeps the centre line, with a warning and the
+    reason in the statistics, instead of failing the controller's reset."""
+    c = MPCController(params)
+    with pytest.warns(UserWarning, match="no racing line"):
+        c.reset(load_track("skidpad"))
+    assert c.track.name == load_track("skidpad").name
+    assert "no racing line" in c.statistics()["path"]

@@ -110,3 +110,17 @@ def test_outside_margin_keeps_the_line_off_the_outer_boundary():
     assert wide.min() < alpha.min() - 0.3  # without it the line did go out there
     with pytest.raises(ValueError, match="outside_margin_m"):
         side_margins(t, 1.0, -1.0)
+
+
+def test_long_circuit_and_self_crossing_layouts(shared_tracks):
+    """Spielberg (8,629 samples, a Hessian far worse conditioned than FSG's) gets a line
+    within its margins; a skidpad (centre line crossing itself by design) is refused clearly."""
+    from festgp.track import load_track, skidpad
+
+    spielberg = load_track(shared_tracks / "tumftm" / "Spielberg.csv")
+    alpha = min_curvature_offsets(spielberg, 1.2, outside_margin_m=1.6)
+    assert np.all(alpha <= spielberg.width_left - 1.2 + 1e-6)
+    assert np.all(alpha >= -(spielberg.width_right - 1.2) - 1e-6)
+    assert np.ptp(alpha) > 4.0  # a wide circuit: the line uses its width
+    with pytest.raises(ValueError, match="self-crossing"):
+        racing_line(skidpad(), 1.2)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections import Counter
 
 import numpy as np
@@ -30,6 +31,7 @@ import numpy as np
 from festgp.control.base import Command, StateEstimate
 from festgp.control.baselines import lookahead_point, pure_pursuit_curvature, to_car_frame
 from festgp.control.speed import SpeedTarget, qss_car_from_params
+from festgp.errors import TrackFileError
 from festgp.mpc.config import MPCConfig, load_mpc_config
 from festgp.mpc.delay import CommandBuffer, DelayPredictor
 from festgp.mpc.learned import LearnedParams
@@ -128,6 +130,7 @@ class MPCController:
         )
         self.qss_car = dataclasses.replace(car, mu=car.mu * cfg.reference.grip_caution)
         self.track: Track | None = None
+        self.path_note: str | None = None  # which path reset() gave the MPC, and why
         self.grip = None  # festgp.mpc.grip.GripMap, set by the online adapter
         self._reset_state()
 
@@ -160,8 +163,16 @@ class MPCController:
         ``reference.path: racing-line`` on a known track, the MPC follows that track's
         minimum-curvature line instead (``self.track`` is then the track re-centred on it)."""
         ref = self.config.reference
+        self.path_note = "centre line"
         if ref.path == "racing-line" and not self.config.mapping.enabled:
-            track = racing_line(track, ref.racing_line_margin_m, ref.racing_line_outside_margin_m)
+            try:
+                track = racing_line(
+                    track, ref.racing_line_margin_m, ref.racing_line_outside_margin_m
+                )
+                self.path_note = "racing line"
+            except (ValueError, RuntimeError, TrackFileError) as exc:
+                self.path_note = f"centre line (no racing line: {exc})"
+                warnings.warn(f"MPC follows the {self.path_note}", stacklevel=2)
         self.track = track
         self.grip = None
         self.speed = self.speed_target()
@@ -510,6 +521,7 @@ class MPCController:
             "cost": self.config.cost.kind,
             "delay_mode": self.config.delay.mode,
             "mapping": self.config.mapping.enabled,
+            "path": self.path_note,
             "events": dict(sorted(self.events.items())),
             "qp_iterations": percentiles(self.qp_iterations),
             "solve_ms": percentiles(self.solve_ms),

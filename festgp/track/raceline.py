@@ -90,7 +90,7 @@ def min_curvature_offsets(
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     m_left, m_right = side_margins(track, margin_m, outside_margin_m)
-    import osqp  # the MPC's QP solver (extra "mpc")
+    import piqp  # the MPC's QP solver (extra "mpc")
 
     n = track.n
     hi = np.asarray(track.width_left, float) - m_left
@@ -116,23 +116,30 @@ def min_curvature_offsets(
         wd2 = sparse.diags(weights) @ d2
         a = sparse.vstack([wd2 @ sparse.diags(nrm[:, 0]), wd2 @ sparse.diags(nrm[:, 1])]).tocsc()
         b = -np.concatenate([wd2 @ c[:, 0], wd2 @ c[:, 1]])
-        # min |A alpha - b|^2 on the box, a sparse QP: OSQP with polishing takes 30 ms for
-        # FSG's 616 samples (scipy's lsq_linear took 1.5-3.5 s).
-        solver = osqp.OSQP()
-        solver.setup(
-            P=sparse.triu(a.T @ a).tocsc(), q=-(a.T @ b), A=sparse.eye(n, format="csc"),
-            l=lo, u=hi, eps_abs=1e-9, eps_rel=1e-9, max_iter=50000, polishing=True,
-            verbose=False,
-        )  # fmt: skip
-        res = solver.solve(raise_error=False)
-        if res.x is None or not np.all(np.isfinite(res.x)) or "solved" not in str(res.info.status):
-            raise RuntimeError(f"minimum-curvature line: OSQP did not solve ({res.info.status})")
-        alpha = np.clip(res.x, lo, hi)
+        # min |A alpha - b|^2 on the box, a sparse QP whose Hessian (a fourth difference) is
+        # ill-conditioned on long tracks: PIQP (interior point, the MPC's QP solver) takes 13
+        # iterations, 1.4 ms on FSG's 616 samples and 32, 43 ms on Spielberg's 8,629; OSQP
+        # (ADMM) needed 1,200 iterations on FSG and hit 50,000 without converging on Spielberg.
+        solver = piqp.SparseSolver()
+        solver.settings.eps_abs = solver.settings.eps_rel = 1e-9
+        solver.settings.max_iter = 200
+        solver.setup((a.T @ a).tocsc(), -(a.T @ b), None, None, None, None, None, lo, hi)
+        status = solver.solve()
+        x = np.array(solver.result.x)
+        if status != piqp.Status.PIQP_SOLVED or not np.all(np.isfinite(x)):
+            raise RuntimeError(f"minimum-curvature line: PIQP did not solve ({status})")
+        alpha = np.clip(x, lo, hi)
     return alpha
 
 
 def racing_line(track: Track, margin_m: float, outside_margin_m: float | None = None) -> Track:
-    """The track re-centred on its minimum-curvature line (see the module docstring)."""
+    """The track re-centred on its minimum-curvature line (see the module docstring).
+
+    Raises ValueError for a layout whose centre line crosses itself by design (skidpad: its
+    lanes are the path), and TrackFileError if the re-centred track fails the track checks.
+    """
+    if track.self_crossing:
+        raise ValueError(f"{track.name}: no racing line on a self-crossing layout (skidpad)")
     alpha = min_curvature_offsets(track, margin_m, outside_margin_m=outside_margin_m)
     pts = np.asarray(track.centre, float) + alpha[:, None] * track.normal
     wl = np.asarray(track.width_left, float) - alpha
