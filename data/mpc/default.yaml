@@ -33,16 +33,16 @@ constraints:
 # Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.70 x the
 # tyres' grip (corners at sqrt(0.70) = 0.84 x their QSS speed, straights at full power), along the
 # minimum-curvature racing line (festgp/track/raceline.py) at least 1.2 m from a corner's inner
-# cones and 1.6 m from its outer ones (a car runs wide at the exit): its QSS lap on FSG is 0.88 x
-# the centre line's. FSG, fest18_real, 3 laps, seeds 0 and 1 (experiments/mpc_fsg.py): 1.111 x
-# the centre line's QSS lap, no cone, no violation; grip 0.74 with margins 1.3 / 1.7: 1.11, one
-# cone per run. On the centre line (path: centre) grip 0.68 gave 1.284 (10 laps x 6 seeds).
+# cones and 1.7 m from its outer ones (a car runs wide at the exit): its QSS lap on FSG is 0.89 x
+# the centre line's. FSG, fest18_real, 10 laps (experiments/mpc_fsg.py), seed 5: 1.119 x the
+# centre line's QSS lap, no cone; outer margin 1.6: 1.111 x QSS on seeds 0-5, but one cone on
+# seed 5; grip 0.68 with 1.6: 1.125. The centre line (path: centre) at grip 0.68 gave 1.284.
 reference:
   speed_caution: 1.0
   grip_caution: 0.70
   path: racing-line
   racing_line_margin_m: 1.2
-  racing_line_outside_margin_m: 1.6
+  racing_line_outside_margin_m: 1.7
 solver:
   sqp_iterations: 1
   first_iterations: 8

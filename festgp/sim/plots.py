@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 
 
-def plot_run(track, result, path: Path, title: str = "") -> Path:
-    """Four panels saved as one PNG; returns the path."""
+def plot_run(track, result, path: Path, title: str = "", line=None) -> Path:
+    """Four panels saved as one PNG; returns the path. ``line``: the path the controller
+    followed (a :class:`Track`, e.g. the MPC's racing line), drawn dashed over the track."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -26,6 +27,10 @@ def plot_run(track, result, path: Path, title: str = "") -> Path:
     ):
         if len(cones):
             ax.plot(*np.asarray(cones).T, "^", color=colour, ms=3)
+    if line is not None:  # the path the controller followed, if not the centre line
+        loop = np.vstack([line.centre, line.centre[:1]]) if line.closed else line.centre
+        ax.plot(*loop.T, "--", color="0.4", lw=0.7, label=line.name)
+        ax.legend(fontsize=7, loc="best")
     speed = np.hypot(result.body[:, 3], result.body[:, 4])
     sc = ax.scatter(result.body[:, 0], result.body[:, 1], c=speed, s=2, cmap="viridis")
     fig.colorbar(sc, ax=ax, label="speed (m/s)", shrink=0.7)

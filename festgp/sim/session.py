@@ -158,8 +158,11 @@ def simulate(
     result.summary["track"] = track.name
     result.summary["plant_file"] = config.source
     write_summary(result.summary, out)
-    plot_run(track, result, out / "run.png")
+    # The path the controller followed (the MPC's racing line; an adapter wraps the MPC).
+    inner = getattr(controller, "controller", controller)
+    line = getattr(inner, "track", None)
+    plot_run(track, result, out / "run.png", line=None if line is track else line)
     grip = getattr(controller, "grip", None)  # the online adapter's grip map
-    if grip is not None:
-        plot_grip_map(track, grip, out / "grip_map.png")
+    if grip is not None:  # its bins are along the controller's path
+        plot_grip_map(track if line is None else line, grip, out / "grip_map.png")
     return result
