@@ -165,9 +165,14 @@ def bench_mpc(laps: int = 2) -> dict:
     for other in ("piqp", "osqp"):
         if other not in qp_solvers:
             qp_solvers[other] = replay_qps(mpc, qps, other)
+    # The QSS lap of the path the MPC follows (its racing line by default) next to the
+    # centre line's, which is the reference every ratio here is taken to.
+    path_qss = qss if mpc.track is track else qss_reference(mpc.track, params)
     out = {
         "track": str(FSG_TRACK.name),
         "qss_lap_time_s": qss,
+        "path": mpc.track.name,
+        "path_qss_lap_time_s": path_qss,
         "mpc": {
             "lap_times_s": s["lap_times_s"],
             "lap_time_ratio_to_qss": s.get("lap_time_ratio_to_qss"),
@@ -264,6 +269,8 @@ def _table(results: dict) -> str:
             lines.append(f"{label:<60} {v['median']:>9.2f} ms {v['p99']:>9.2f} ms")
         laps = ", ".join(f"{t:.2f}" for t in r["lap_times_s"])
         label = f"  MPC laps (s), QSS {m['qss_lap_time_s']:.2f} s"
+        if m.get("path_qss_lap_time_s") not in (None, m["qss_lap_time_s"]):
+            label += f" (its path's {m['path_qss_lap_time_s']:.2f} s)"
         lines.append(f"{label:<60} {laps}")
         if "mpc_other_feedback" in m:
             o = m["mpc_other_feedback"]

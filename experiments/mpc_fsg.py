@@ -83,6 +83,7 @@ def main() -> None:
             "best_ratio_to_qss": min(flying) / qss if flying else None,
             "mean_flying_ratio_to_qss": float(np.mean(flying)) / qss if flying else None,
             "cones_hit": s["cones_hit"],
+            "min_cone_clearance_m": s.get("min_cone_clearance_m"),
             "track_limit_violations": s["track_limit_violations"],
             "max_abs_lateral_error_m": s["max_abs_lateral_error_m"],
             "rms_lateral_error_m": float(np.sqrt(np.mean(res.e_lat**2))),
@@ -96,7 +97,8 @@ def main() -> None:
             f"{r['mean_flying_ratio_to_qss'] or float('nan'):.3f} x QSS ({qss:.2f} s; "
             f"{r['mean_flying_ratio_to_path_qss'] or float('nan'):.3f} x its path's "
             f"{path_qss:.2f} s), cones "
-            f"{r['cones_hit']}, violations {r['track_limit_violations']}, max|e| "
+            f"{r['cones_hit']} (closest {r['min_cone_clearance_m'] or float('nan'):.2f} m), "
+            f"violations {r['track_limit_violations']}, max|e| "
             f"{r['max_abs_lateral_error_m']:.2f} m, rms e {r['rms_lateral_error_m']:.2f} m, "
             f"target profile {r['target_profile_ratio_to_qss']:.3f} x QSS, step "
             f"p99 {r['step_time_ms']['p99']:.2f} ms, aborted {r['aborted']}",

@@ -49,6 +49,31 @@ def test_lap_counter_counts_start_line_crossings():
     assert lc.lap_times == [50.0, 50.0]
 
 
+def test_cone_clearance_is_the_gap_from_the_footprint_to_the_cone_edge():
+    """A car driving straight along y = 0.5 past left cones at y = 2.0: the footprint's left
+    edge is at 0.5 + 0.7 m, so the clearance is 2.0 - 1.2 - the cone radius; a car at y = 1.0
+    touches the 10 it passes (clearance <= 0) and counts them."""
+    from festgp.sim.metrics import CONE_RADIUS_M, RunMetrics
+    from festgp.track import Track
+
+    x = np.linspace(0.0, 60.0, 200)
+    cones = np.column_stack([np.arange(5.0, 56.0, 5.0), np.full(11, 2.0)])
+    straight = Track.from_centre(
+        "straight", np.column_stack([x, np.zeros_like(x)]), 3.0, 3.0, False, cones_left=cones
+    )
+    for y, clearance, hits in ((0.5, 2.0 - 1.2 - CONE_RADIUS_M, 0), (1.25, None, 10)):
+        m = RunMetrics(straight)
+        xs = np.linspace(1.0, 50.0, 2000)
+        body = np.column_stack([xs, np.full_like(xs, y), np.zeros((len(xs), 4))])
+        m.update(xs / 10.0, body, np.zeros((len(xs), 4)), 0.001, every=1)
+        s = m.summary()
+        if clearance is None:
+            assert s["min_cone_clearance_m"] <= 0.0 and s["cones_hit"] == hits
+        else:
+            assert s["min_cone_clearance_m"] == pytest.approx(clearance, abs=1e-6)
+            assert s["cones_hit"] == 0
+
+
 def test_pure_pursuit_laps_fsg_without_violation(shared_tracks, real_plant, params):
     """Issue acceptance: 3 laps of the FSG layout, plant delay + bias + latency on, cautious."""
     track = load_track(shared_tracks / "fssim" / "FSG.yaml")

@@ -9,6 +9,7 @@ A cone counts as hit once, when it comes within the cone radius of the footprint
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -93,6 +94,7 @@ class RunMetrics:
         cones = [c for c in (track.cones_left, track.cones_right, track.cones_orange) if len(c)]
         self.cones = np.concatenate(cones) if cones else np.zeros((0, 2))
         self.cones_hit: set[int] = set()
+        self.min_cone_clearance = math.inf  # footprint to a cone's edge (m), cones within 3 m
         self.violations = 0
         self.time_outside_s = 0.0
         self._outside = False
@@ -130,10 +132,9 @@ class RunMetrics:
             np.min(np.linalg.norm(self.cones[None] - centre[:, None], axis=-1), axis=0) < 3.0
         )[0]
         for i in near:
-            if i in self.cones_hit:
-                continue
             d = _point_rect_distance(self.cones[i], corners)
-            if np.any(d < CONE_RADIUS_M):
+            self.min_cone_clearance = min(self.min_cone_clearance, float(np.min(d)) - CONE_RADIUS_M)
+            if i not in self.cones_hit and np.any(d < CONE_RADIUS_M):
                 self.cones_hit.add(int(i))
 
     def summary(self) -> dict:
@@ -141,6 +142,10 @@ class RunMetrics:
             "lap_times_s": self.laps.lap_times,
             "laps_completed": self.laps.laps_completed,
             "cones_hit": len(self.cones_hit),
+            # the closest the car's footprint came to a cone's edge (m; <= 0: a hit)
+            "min_cone_clearance_m": (
+                self.min_cone_clearance if math.isfinite(self.min_cone_clearance) else None
+            ),
             "track_limit_violations": self.violations,
             "time_outside_track_s": self.time_outside_s,
             "max_abs_lateral_error_m": self.max_abs_e,
