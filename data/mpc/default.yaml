@@ -30,16 +30,17 @@ constraints:
   friction_long_ratio: 1.0
   power_limit: true
   stop_decel_mps2: 6.0
-# Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.70 x the
-# tyres' grip (corners at sqrt(0.70) = 0.84 x their QSS speed, straights at full power), along the
+# Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.71 x the
+# tyres' grip (corners at sqrt(0.71) = 0.84 x their QSS speed, straights at full power), along the
 # minimum-curvature racing line (festgp/track/raceline.py) at least 1.2 m from a corner's inner
 # cones and 1.7 m from its outer ones (a car runs wide at the exit): its QSS lap on FSG is 0.89 x
-# the centre line's. FSG, fest18_real, 10 laps (experiments/mpc_fsg.py), seed 5: 1.119 x the
-# centre line's QSS lap, no cone; outer margin 1.6: 1.111 x QSS on seeds 0-5, but one cone on
-# seed 5; grip 0.68 with 1.6: 1.125. The centre line (path: centre) at grip 0.68 gave 1.284.
+# the centre line's. FSG, fest18_real, 10 laps x seeds 0-5 (experiments/mpc_fsg.py): 1.114 x
+# the centre line's QSS lap, no cone, no violation, closest pass 4-9 cm (a corner exit at
+# s = 262 m). Grip 0.70: 1.120; outer margin 1.6: one cone on seed 5. The centre line (path:
+# centre) at grip 0.68 without the actuator lag below gave 1.284, closest pass 18 cm (3 laps).
 reference:
   speed_caution: 1.0
-  grip_caution: 0.70
+  grip_caution: 0.71
   path: racing-line
   racing_line_margin_m: 1.2
   racing_line_outside_margin_m: 1.7
