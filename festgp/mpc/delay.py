@@ -80,12 +80,14 @@ class DelayPredictor:
 
     The scan runs over the needed steps rounded up to a multiple of ``BUCKET`` (one compiled
     length per bucket, all compiled by :meth:`warm_up`), not always over the longest horizon: a
-    0.25 s prediction is 32 RK4 steps instead of 80. The vehicle parameters are compiled in as
+    0.25 s prediction is 32 RK4 steps instead of 80. Buckets of 8: with the actuator lag the
+    segment after the estimate is 20 steps (0.2 s), which a bucket of 16 ran as 32 (FSG: the
+    prediction's p99 0.91 -> 0.80 ms). The vehicle parameters are compiled in as
     constants; only a GP (LearnedParams) is an argument, so :attr:`params` may be set to an
     adapted GP on the same vehicle without recompiling.
     """
 
-    BUCKET = 16
+    BUCKET = 8
 
     def __init__(self, params, dt_s: float = 0.01, max_horizon_s: float = 0.8):
         """``params``: VehicleParams, or LearnedParams to predict with physics + GP mean."""
