@@ -556,7 +556,7 @@ def test_actuator_lag_counts_as_dead_time(params, track):
 def test_no_racing_line_falls_back_to_the_centre_line(params):
     """A layout without a racing line (skidpad) keeps the centre line, with a warning and the
     reason in the statistics, instead of failing the controller's reset."""
-    c = MPCController(params)
+    c = MPCController(params, reference={"path": "racing-line"})
     with pytest.warns(UserWarning, match="no racing line"):
         c.reset(load_track("skidpad"))
     assert c.track.name == load_track("skidpad").name

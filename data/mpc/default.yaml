@@ -30,18 +30,18 @@ constraints:
   friction_long_ratio: 1.0
   power_limit: true
   stop_decel_mps2: 6.0
-# Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.71 x the
-# tyres' grip (corners at sqrt(0.71) = 0.84 x their QSS speed, straights at full power), along the
-# minimum-curvature racing line (festgp/track/raceline.py) at least 1.2 m from a corner's inner
-# cones and 1.7 m from its outer ones (a car runs wide at the exit): its QSS lap on FSG is 0.89 x
-# the centre line's. FSG, fest18_real, 10 laps x seeds 0-5 (experiments/mpc_fsg.py): 1.114 x
-# the centre line's QSS lap, no cone, no violation, closest pass 4-9 cm (a corner exit at
-# s = 262 m). Grip 0.70: 1.120; outer margin 1.6: one cone on seed 5. The centre line (path:
-# centre) at grip 0.68 without the actuator lag below gave 1.284, closest pass 18 cm (3 laps).
+# Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.68 x the
+# tyres' grip (corners at sqrt(0.68) = 0.82 x their QSS speed, straights at full power), along the
+# centre line. FSG, fest18_real, 10 laps x seeds 0-5 (experiments/mpc_fsg.py): see the README.
+# path: racing-line follows the minimum-curvature line (festgp/track/raceline.py) at least
+# racing_line_margin_m from a corner's inner cones and racing_line_outside_margin_m from its outer
+# ones. On FSG, grip 0.71 and 1.2 / 1.7 m gave 1.114 x the centre line's QSS lap with no cone in
+# 10 laps x 6 seeds (closest pass 4-13 cm), but on festgp-trackdrive the same setting came into
+# the hairpin after the S at s = 45 m too fast and hit 9 cones in 3 laps: not a default yet.
 reference:
   speed_caution: 1.0
-  grip_caution: 0.71
-  path: racing-line
+  grip_caution: 0.68
+  path: centre
   racing_line_margin_m: 1.2
   racing_line_outside_margin_m: 1.7
 solver:
