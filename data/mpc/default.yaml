@@ -32,7 +32,8 @@ constraints:
   stop_decel_mps2: 6.0
 # Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.68 x the
 # tyres' grip (corners at sqrt(0.68) = 0.82 x their QSS speed, straights at full power), along the
-# centre line. FSG, fest18_real, 10 laps x seeds 0-5 (experiments/mpc_fsg.py): see the README.
+# centre line. FSG, fest18_real, 10 laps x seeds 0-5 (experiments/mpc_fsg.py): 1.262-1.263 x QSS,
+# no cone, no violation, closest pass 16-19 cm (1.284 before the actuator lag below).
 # path: racing-line follows the minimum-curvature line (festgp/track/raceline.py) at least
 # racing_line_margin_m from a corner's inner cones and racing_line_outside_margin_m from its outer
 # ones. On FSG, grip 0.71 and 1.2 / 1.7 m gave 1.114 x the centre line's QSS lap with no cone in
