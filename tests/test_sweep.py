@@ -186,6 +186,9 @@ def ray_address():
         # On Linux Ray swaps 127.0.0.1 for the host's address unless this is 0: it keeps every
         # Ray socket on loopback (checked with ss: nothing listens elsewhere).
         mp.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+        # Ray >= 2.61 starts with token authentication on and refuses to start without a token;
+        # this throwaway loopback cluster needs none (older Ray ignores the variable).
+        mp.setenv("RAY_AUTH_MODE", "disabled")
         pytest.importorskip("ray", reason="ray is not installed (pip install 'festgp[cluster]')")
         exe = Path(sys.executable).with_name("ray")
         ray_cli = str(exe) if exe.exists() else shutil.which("ray")
