@@ -165,7 +165,7 @@ def bench_mpc(laps: int = 2) -> dict:
     for other in ("piqp", "osqp"):
         if other not in qp_solvers:
             qp_solvers[other] = replay_qps(mpc, qps, other)
-    # The QSS lap of the path the MPC follows (its racing line by default) next to the
+    # The QSS lap of the path the MPC follows (a racing line if configured) next to the
     # centre line's, which is the reference every ratio here is taken to.
     path_qss = qss if mpc.track is track else qss_reference(mpc.track, params)
     out = {
