@@ -4,6 +4,8 @@ festgp's prediction vs the thesis's work-around (apply the 3rd or the 5th comman
 
     .venv/bin/python experiments/mpc_fsg.py --out out/experiments/mpc_fsg [--laps 10] [--seeds 0 1]
 
+``--track A B ...``: other layouts (files or built-in names such as ``trackdrive-5``), each
+raced with every variant and seed (results keyed ``"<track> <variant>"``).
 ``--seeds``: the sensor-noise seeds of the plant; each variant runs once per seed (results keyed
 ``"<variant> seed <k>"``), since one closed-loop run is a single sample of a chaotic process.
 ``--variants predict``: only some delay handlings. ``--vehicle FILE``: the MPC's car (e.g.
@@ -43,7 +45,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=Path("out/experiments/mpc_fsg"))
     ap.add_argument("--laps", type=int, default=10)
-    ap.add_argument("--track", default=str(FSG))
+    ap.add_argument(
+        "--track", nargs="+", default=[str(FSG)], help="layouts (files or built-in names)"
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--plant", default="fest18_real", help="plant config (name or YAML path)")
@@ -55,11 +59,13 @@ def main() -> None:
         help="the MPC's vehicle YAML (e.g. a festgp fit result); default: the plant's nominal car",
     )
     args = ap.parse_args()
-    track = load_track(args.track)
     results = {}
-    runs = [(v, VARIANTS[v], seed) for seed in args.seeds for v in args.variants]
-    for variant, options, seed in runs:
+    runs = [(tr, v, VARIANTS[v], s) for tr in args.track for s in args.seeds for v in args.variants]
+    for track_name, variant, options, seed in runs:
+        track = load_track(track_name)
         name = variant if len(args.seeds) == 1 else f"{variant} seed {seed}"
+        if len(args.track) > 1:
+            name = f"{Path(track_name).stem} {name}"
         plant = make_plant(track, args.plant)
         params = plant.car.params
         qss = qss_reference(track, params)

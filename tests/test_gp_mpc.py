@@ -110,6 +110,8 @@ def test_gp_mpc_drives_and_reports_its_uncertainty(gp_controller, params, track)
     assert np.all(np.isfinite(res.accel_cmd)) and res.body[-1, 3] > 5.0  # it got going
     infos = [i for i in res.info if "gp_std_ec_m" in i]
     assert len(infos) > 50
+    # the GP learned the steering calibration error with the rest: no calibration layer on top
+    assert res.summary["controller_stats"]["steering_calibration"]["mode"] == "off"
     assert all(
         0.0 <= i["gp_std_ec_m"] < 5.0 and 0.5 <= i["gp_friction_factor_min"] <= 1.0 for i in infos
     )

@@ -218,6 +218,31 @@ def test_power_limit_is_soft_with_the_friction_slack(ocp, params):
     assert float(ocp.constraints(z, w, p, params)[row]) <= ocp.h_upper[row]
 
 
+def test_speed_over_target_caps_the_speed_softly(cfg, params):
+    """constraints.speed_over_target_mps: the speed row binds at v_target + 0.5 m/s (slack: the
+    stop slack); off (0), only the top speed does."""
+    from festgp.mpc.problem import H_NAMES, ISIG_S, PFRIC, PSEND, PV
+
+    def build(over):
+        c = dataclasses.replace(cfg.constraints, speed_over_target_mps=over)
+        return OCP.build(dataclasses.replace(cfg, constraints=c), params)
+
+    capped, ocp = build(0.5), build(0.0)
+    row = H_NAMES.index("speed_max")
+    z, w, p = np.zeros(NZ), np.zeros(NW), np.zeros(12)
+    p[PFRIC], p[PV], p[PSEND] = 1.0, 10.0, 1.0e4
+
+    def h(problem, v, slack=0.0):
+        z[3], w[ISIG_S] = v, slack
+        return float(problem.constraints(z, w, p, params)[row]) - problem.h_upper[row]
+
+    assert h(capped, 10.4) < 0.0 < h(capped, 10.6)
+    assert h(capped, 10.6, slack=0.2) <= 0.0
+    assert h(ocp, 10.6) < 0.0 and h(ocp, ocp.v_max_mps + 0.1) > 0.0
+    with pytest.raises(MPCConfigError, match="speed_over_target_mps"):
+        MPCController(params, constraints={"speed_over_target_mps": -1.0})
+
+
 def test_outer_track_margin_covers_the_off_tracking_corner(ocp, params):
     """In a corner of radius R the outer front corner (l ahead, h out) lies
     sqrt((R + h)^2 + l^2) - (R + h) outside the CoG's circle: the outer (right in a left turn)
@@ -449,6 +474,10 @@ def test_mpc_completes_a_lap_on_the_realistic_plant(params, track, real_plant):
     events = s["controller_stats"]["events"]
     assert events.get("fallback_brake", 0) == 0
     assert s["lap_times_s"][0] < 30.0  # pure pursuit needs 42.5 s here (make demo)
+    # the plant's steering map is 0.4 deg off (fest18_real): estimated online within the lap
+    cal = s["controller_stats"]["steering_calibration"]
+    assert cal["mode"] == "online" and cal["samples"] >= 15
+    assert cal["offset_deg"] == pytest.approx(0.4, abs=0.15)
     # the runner let the MPC prepare every next step (timed apart from the step)
     assert events["prepared_steps"] > 0.9 * events["steps"] and s["prepare_time_ms"]["median"] > 0
 

@@ -134,3 +134,35 @@ def test_a_malformed_grip_scale_is_refused():
         speed_profile(t, car, mu_scale=np.ones(t.n - 1))
     with pytest.raises(ValueError, match="mu_scale"):
         speed_profile(t, car, mu_scale=np.full(t.n, np.nan))
+
+
+def test_gg_ellipse_scales_the_brake_and_drive_limits_by_the_lateral_share():
+    """a_x <= a_x,max sqrt(1 - (a_y / a_y,max)^2): 8 m/s^2 of brakes at 60 % of the grip used
+    laterally leave 6.4 m/s^2 on the ellipse; the circle leaves min(8, 0.8 mu g) = 8."""
+    from festgp.track.qss import _accel, _decel
+
+    kw = dict(mass_kg=200.0, mu=1.5, max_brake_decel_mps2=8.0, max_drive_force_n=200.0 * 5.0)
+    v = 10.0
+    k = 0.6 * 1.5 * G / v**2  # lateral acceleration = 0.6 mu g
+    circle_car, brake_car = QSSCar(**kw), QSSCar(**kw, gg_ellipse="brake")
+    both_car = QSSCar(**kw, gg_ellipse="brake-drive")
+    assert _decel(circle_car, v, k, 1.0) == pytest.approx(8.0)
+    assert _decel(brake_car, v, k, 1.0) == pytest.approx(6.4)
+    assert _accel(brake_car, v, k, 1.0) == pytest.approx(5.0)  # drive stays on the circle
+    assert _accel(both_car, v, k, 1.0) == pytest.approx(4.0)
+    assert _decel(brake_car, v, 0.0, 1.0) == pytest.approx(8.0)  # straight: the full limit
+    with pytest.raises(ValueError, match="gg_ellipse"):
+        QSSCar(**kw, gg_ellipse="yes")
+
+
+def test_gg_ellipse_brakes_earlier_into_a_corner():
+    """Braking into a corner, the ellipse's profile lies at or under the circle's and is slower;
+    far up the straight both run at the same speed."""
+    track = builtin_track("festgp-trackdrive")
+    kw = dict(mass_kg=250.0, mu=1.4, max_brake_decel_mps2=10.0, max_drive_force_n=250.0 * 8.0)
+    _, v_circle = speed_profile(track, QSSCar(**kw))
+    _, v_ellipse = speed_profile(track, QSSCar(**kw, gg_ellipse="brake"))
+    assert np.all(v_ellipse <= v_circle + 0.01)  # the midpoint rule's step error
+    assert np.max(v_circle - v_ellipse) > 0.1
+    assert np.mean(np.isclose(v_ellipse, v_circle)) > 0.3
+    assert lap_time(track, QSSCar(**kw, gg_ellipse="brake")) > lap_time(track, QSSCar(**kw))

@@ -30,19 +30,23 @@ constraints:
   friction_long_ratio: 1.0
   power_limit: true
   stop_decel_mps2: 6.0
-# Target speed (tracking cost): the QSS profile within the accel bounds on a road of 0.68 x the
-# tyres' grip (corners at sqrt(0.68) = 0.82 x their QSS speed, straights at full power), along the
-# centre line. FSG, fest18_real, 10 laps x seeds 0-5 (experiments/mpc_fsg.py): 1.262-1.263 x QSS,
-# no cone, no violation, closest pass 16-19 cm (1.284 before the actuator lag below).
-# path: racing-line follows the minimum-curvature line (festgp/track/raceline.py) at least
-# racing_line_margin_m from a corner's inner cones and racing_line_outside_margin_m from its outer
-# ones. On FSG, grip 0.71 and 1.2 / 1.7 m gave 1.114 x the centre line's QSS lap with no cone in
-# 10 laps x 6 seeds (closest pass 4-13 cm), but on festgp-trackdrive the same setting came into
-# the hairpin after the S at s = 45 m too fast and hit 9 cones in 3 laps: not a default yet.
+  speed_over_target_mps: 0.3       # the target speed is a (soft) limit too: brake on the straight
+  speed_max_mps: 24.0              # 86 km/h: above it, in trackdrive-5's fast kink (25-28 m/s, 2 g
+                                   # with the downforce), the car oversteered and spun (9 cones)
+# Target speed (tracking cost, and with speed_over_target_mps a soft limit): the QSS profile
+# within the accel bounds on a road of 0.74 x the tyres' grip (corners at sqrt(0.74) = 0.86 x
+# their QSS speed), braking on a g-g ellipse (full brakes on a straight, less the harder the car
+# corners: on the friction circle the target braked in the corner's entry, where the MPC's
+# friction ellipse left the car nothing to brake with, and festgp-trackdrive's hairpin after the
+# S was entered too fast: 9 cones). The path is the minimum-curvature racing line
+# (festgp/track/raceline.py) at least racing_line_margin_m from a corner's inner cones and
+# racing_line_outside_margin_m from its outer ones (a mapping lap, or a layout without a line,
+# keeps the centre line). Measured with experiments/mpc_fsg.py: see the issue notes.
 reference:
   speed_caution: 1.0
-  grip_caution: 0.68
-  path: centre
+  grip_caution: 0.74
+  gg_ellipse: brake
+  path: racing-line
   racing_line_margin_m: 1.2
   racing_line_outside_margin_m: 1.7
 solver:
@@ -91,3 +95,8 @@ mapping: {enabled: false, horizon_m: 15.0, target_speed_mps: 12.0}   # thesis 5.
 # propagated along the plan (festgp/mpc/uncertainty.py); "enabled: false" = GP mean only.
 uncertainty: {enabled: true, track_sigmas: 1.0, lateral_sigmas: 1.0, friction_sigmas: 2.0,
               max_margin_m: 0.6, max_lateral_fraction: 0.6, min_friction_factor: 0.6}
+# The steering map's offset (thesis 4.1: never validated; the plant's is 0.4 deg), estimated
+# while driving from the yaw rate on near-straight, steady steering (festgp/mpc/calibration.py)
+# and taken off the angle sent. The gain is left at 1: the steady-state yaw gain it would come
+# from also holds the plant's torque vectoring and load transfer (it read 1.05 for a true 0.95).
+calibration: {mode: online, gain: 1.0, offset_deg: 0.0, estimate_gain: false}

@@ -22,9 +22,20 @@ SUMMARY_KEYS = (
 def controller_options(controller: str, caution: float, gp: str | None) -> dict:
     """Options of festgp.sim.session.make_controller for one ablation controller."""
     # The ablation's caution scales the whole QSS profile (the road's grip as the model has it)
-    # of the centre line: the cautions were chosen there, and every controller drives the same path.
-    ref = {"speed_caution": float(caution), "grip_caution": 1.0, "path": "centre"}
-    opts: dict = {"reference": ref}
+    # of the centre line: the cautions were chosen there, and every controller drives the same path
+    # with the same target-speed rules (circle, no speed cap) and no steering calibration layer
+    # (the GP learns the calibration error with the rest of the residual).
+    ref = {
+        "speed_caution": float(caution),
+        "grip_caution": 1.0,
+        "path": "centre",
+        "gg_ellipse": "off",
+    }
+    opts: dict = {
+        "reference": ref,
+        "constraints": {"speed_over_target_mps": 0.0},
+        "calibration": {"mode": "off"},
+    }
     if controller != "mpc":
         opts["gp"] = gp
     return opts

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from festgp.errors import InputFileError
+from festgp.track.qss import GG_ELLIPSE
 from festgp.yamlconfig import load_config
 
 MPC_DIR = Path(__file__).resolve().parents[2] / "data" / "mpc"
@@ -74,6 +75,10 @@ class Constraints:
     power_limit: bool = True
     stop_decel_mps2: float = 6.0
     speed_max_mps: float = 0.0  # 0: the car's top speed
+    # v_x <= v_target + speed_over_target_mps at every stage (soft, the stop slack; 0: off). The
+    # target speed is a wish in the cost; as a limit too, the plan brakes on the straight for a
+    # corner it would otherwise enter too fast to brake in (its friction ellipse left none).
+    speed_over_target_mps: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -92,6 +97,11 @@ class Reference:
     from its outer one, where a car that runs wide at the exit goes; its larger radii give
     higher corner speeds at the same grip). The track bounds stay the cones'. A mapping lap
     follows the centre line (the path is not known far enough ahead to shape a line).
+
+    ``gg_ellipse``: ``brake`` makes the braking bound the longitudinal semi-axis of the
+    profile's g-g ellipse (:class:`festgp.track.qss.QSSCar`), so the target brakes on the
+    straight rather than in the corner's entry, where the MPC's friction ellipse leaves the car
+    little to brake with; ``brake-drive`` the driving bound too; ``off``: the friction circle.
     """
 
     speed_caution: float = 0.75
@@ -99,6 +109,7 @@ class Reference:
     path: str = "centre"
     racing_line_margin_m: float = 1.5
     racing_line_outside_margin_m: float = 1.5
+    gg_ellipse: str = "off"
 
 
 @dataclass(frozen=True)
@@ -204,6 +215,33 @@ class Uncertainty:
 
 
 @dataclass(frozen=True)
+class Calibration:
+    """Steering calibration between the model and the rack (:mod:`festgp.mpc.calibration`).
+
+    ``mode``: ``off`` (send the model's angle), ``fixed`` (wheels = ``gain`` x sent +
+    ``offset_deg``, as given) or ``online`` (estimated while driving by recursive least squares,
+    from that prior with standard deviations ``prior_*_std``; applied after ``min_samples``).
+    """
+
+    mode: str = "off"
+    gain: float = 1.0
+    offset_deg: float = 0.0
+    estimate_gain: bool = False
+    min_speed_mps: float = 6.0
+    max_lateral_accel_mps2: float = 6.0
+    steady_window_s: float = 0.25
+    steady_tolerance_rad: float = 0.02
+    forgetting: float = 0.999
+    prior_gain_std: float = 0.05
+    prior_offset_std_deg: float = 0.5
+    yaw_rate_std_radps: float = 0.02
+    min_samples: int = 15
+    gain_min: float = 0.8
+    gain_max: float = 1.25
+    max_offset_deg: float = 2.0
+
+
+@dataclass(frozen=True)
 class MPCConfig:
     """One MPC set-up; ``model`` is ``dynamic`` (Pacejka) or ``linear`` (thesis 5.2.2)."""
 
@@ -217,6 +255,7 @@ class MPCConfig:
     delay: Delay = field(default_factory=Delay)
     mapping: Mapping = field(default_factory=Mapping)
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    calibration: Calibration = field(default_factory=Calibration)
     source: str = ""
 
     def replace(self, **sections) -> MPCConfig:
@@ -240,6 +279,7 @@ CHOICES = {
     "solver.qp_solver": ("piqp", "osqp"),
     "solver.feedback": ("qp", "advanced-step"),
     "reference.path": ("centre", "racing-line"),
+    "calibration.mode": ("off", "fixed", "online"),
 }
 
 
@@ -252,6 +292,7 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         if obj not in options:
             raise MPCConfigError(path, f"must be one of {list(options)}, got {obj!r}", name)
     h, c, s, d, ref = cfg.horizon, cfg.constraints, cfg.solver, cfg.delay, cfg.reference
+    cal = cfg.calibration
     checks = {
         "rate_hz": cfg.rate_hz > 0,
         "horizon.steps": h.steps >= 2,
@@ -265,8 +306,10 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "constraints.footprint_half_width_m": c.footprint_half_width_m >= 0,
         "constraints.stop_decel_mps2": c.stop_decel_mps2 > 0,
         "constraints.speed_max_mps": c.speed_max_mps >= 0,
+        "constraints.speed_over_target_mps": c.speed_over_target_mps >= 0,
         "reference.speed_caution": 0 < cfg.reference.speed_caution <= 1.2,
         "reference.grip_caution": 0 < cfg.reference.grip_caution <= 1.2,
+        "reference.gg_ellipse": ref.gg_ellipse in GG_ELLIPSE,
         "reference.racing_line_margin_m": 0 <= ref.racing_line_margin_m < 10,
         "reference.racing_line_outside_margin_m": 0 <= ref.racing_line_outside_margin_m < 10,
         "solver.sqp_iterations": s.sqp_iterations >= 1 and s.first_iterations >= 1,
@@ -294,6 +337,14 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "uncertainty.max_margin_m": cfg.uncertainty.max_margin_m >= 0,
         "uncertainty.max_lateral_fraction": 0 <= cfg.uncertainty.max_lateral_fraction < 1,
         "uncertainty.min_friction_factor": 0 < cfg.uncertainty.min_friction_factor <= 1,
+        "calibration.gain": cal.gain_min <= cal.gain <= cal.gain_max and cal.gain_min > 0,
+        "calibration.offset_deg": abs(cal.offset_deg) <= cal.max_offset_deg,
+        "calibration.forgetting": 0 < cal.forgetting <= 1,
+        "calibration.prior_gain_std": cal.prior_gain_std > 0,
+        "calibration.prior_offset_std_deg": cal.prior_offset_std_deg > 0,
+        "calibration.yaw_rate_std_radps": cal.yaw_rate_std_radps > 0,
+        "calibration.steady_window_s": cal.steady_window_s > 0,
+        "calibration.min_samples": cal.min_samples >= 0,
     }
     if s.feedback == "advanced-step" and not (s.prepare and s.qp_solver == "piqp"):
         raise MPCConfigError(

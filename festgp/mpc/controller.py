@@ -32,6 +32,7 @@ from festgp.control.base import Command, StateEstimate
 from festgp.control.baselines import lookahead_point, pure_pursuit_curvature, to_car_frame
 from festgp.control.speed import SpeedTarget, qss_car_from_params
 from festgp.errors import TrackFileError
+from festgp.mpc.calibration import SteeringCalibration
 from festgp.mpc.config import MPCConfig, load_mpc_config
 from festgp.mpc.delay import CommandBuffer, DelayPredictor
 from festgp.mpc.learned import LearnedParams
@@ -92,6 +93,9 @@ class MPCController:
         cfg = config if isinstance(config, MPCConfig) else load_mpc_config(config or "default")
         if sections:
             cfg = cfg.replace(**sections)
+        if gp is not None and cfg.calibration.mode != "off":
+            # the GP was trained on the angles sent: it holds the calibration error already
+            cfg = cfg.replace(calibration={"mode": "off"})
         self.config = cfg
         self.params = params
         self.gp = gp
@@ -118,6 +122,9 @@ class MPCController:
         self.propagate = make_propagator(self.ocp) if self.tighten else None
         self.mu_g = road_mu_g(params) if self.tighten else None
         self.predictor = DelayPredictor(self.model_params, cfg.delay.prediction_dt_s)
+        # the angle the rack is sent vs the model's (festgp.mpc.calibration)
+        self.calibration = SteeringCalibration(params, cfg.calibration, cfg.delay.steering_delay_s)
+        self._sent = 0.0  # the steering angle last sent (rad), as the estimate reports it
         self.buffer = CommandBuffer()
         # The target speed asks for no more than the inputs can give: the QSS profile brakes and
         # drives within the acceleration bounds (on grip alone it braked and drove far harder
@@ -128,7 +135,9 @@ class MPCController:
             max_brake_decel_mps2=-c.accel_min_mps2,
             max_drive_accel_mps2=c.accel_max_mps2,
         )
-        self.qss_car = dataclasses.replace(car, mu=car.mu * cfg.reference.grip_caution)
+        self.qss_car = dataclasses.replace(
+            car, mu=car.mu * cfg.reference.grip_caution, gg_ellipse=cfg.reference.gg_ellipse
+        )
         self.track: Track | None = None
         self.path_note: str | None = None  # which path reset() gave the MPC, and why
         self.grip = None  # festgp.mpc.grip.GripMap, set by the online adapter
@@ -175,6 +184,7 @@ class MPCController:
                 warnings.warn(f"MPC follows the {self.path_note}", stacklevel=2)
         self.track = track
         self.grip = None
+        self.calibration.reset()  # every run starts from the configured calibration
         self.speed = self.speed_target()
         self._reset_state()
         self._warm_up()
@@ -387,6 +397,15 @@ class MPCController:
         t = est.time_s
         if not math.isfinite(t):
             t = float(self.buffer.t[-1]) if len(self.buffer.t) else 0.0
+        cal = self.calibration
+        if cal.cfg.mode != "off":  # send the rate that turns the wheels as the model's angle
+            sent = self._sent if math.isfinite(self._sent) else 0.0
+            dmax = self.ocp.steer_max_rad
+            rate = (float(np.clip(cal.to_sent(delta_next), -dmax, dmax)) - sent) * self.rate_hz
+            rate = float(np.clip(rate, lo[IDD], hi[IDD]))
+            sent_next = sent + rate / self.rate_hz
+            cal.record(t, sent_next)
+            delta_next = cal.to_model(sent_next)
         self.buffer.push(t, a, delta_next)
         self.a_prev = a
         return Command(a, rate, info)
@@ -397,6 +416,14 @@ class MPCController:
         if self.track is None:
             raise RuntimeError("MPCController.reset(track) must be called before step()")
         self.events["steps"] += 1
+        # From here on, steering angles are the model's: the calibration maps the angle sent.
+        self._sent = est.delta_cmd_rad
+        if self.calibration.cfg.mode != "off":
+            if est.yaw_rate_fresh:
+                self.calibration.update(est.time_s, est.vx_mps, est.yaw_rate_radps)
+            est = dataclasses.replace(
+                est, delta_cmd_rad=self.calibration.to_model(est.delta_cmd_rad)
+            )
         x_est = est.as_array()
         fresh = math.isfinite(est.time_s) and math.isfinite(est.pose_time_s)
         if not (np.all(np.isfinite(x_est)) and fresh):
@@ -522,6 +549,7 @@ class MPCController:
             "delay_mode": self.config.delay.mode,
             "mapping": self.config.mapping.enabled,
             "path": self.path_note,
+            "steering_calibration": self.calibration.statistics(),
             "events": dict(sorted(self.events.items())),
             "qp_iterations": percentiles(self.qp_iterations),
             "solve_ms": percentiles(self.solve_ms),

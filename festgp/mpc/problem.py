@@ -218,6 +218,9 @@ class OCP:
         b = c.stop_decel_mps2
         stop = z[IVX] ** 2 / (2.0 * b) - (p[PSEND] - (z[IS] + e_l))
         sweep_r, sweep_l = self.off_tracking(p[PKAPPA], ops)
+        v_cap = self.v_max_mps
+        if c.speed_over_target_mps > 0.0:
+            v_cap = ops.fmin(v_cap, p[PV] + c.speed_over_target_mps)
         return ops.stack(
             [
                 e_c + w[ISIG_T] + (p[PWR] - c.track_margin_m - p[PMARGIN] - sweep_r),
@@ -228,7 +231,7 @@ class OCP:
                 fric[1] - w[ISIG_F] - usage,
                 power,
                 stop - w[ISIG_S],
-                z[IVX] - self.v_max_mps - w[ISIG_S],
+                z[IVX] - v_cap - w[ISIG_S],
             ]
         )
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import jax
 import numpy as np
 
-from festgp.mpc.config import Delay, Mapping, Reference, Solver, Uncertainty
+from festgp.mpc.config import Calibration, Delay, Mapping, Reference, Solver, Uncertainty
 from festgp.mpc.learned import LearnedParams
 from festgp.mpc.problem import OCP
 from festgp.mpc.qp import QPStructure, StagePatterns, make_assembler
@@ -49,6 +49,7 @@ def _compiled(ocp: OCP, params, sparse: bool):
         delay=Delay(),
         mapping=Mapping(),
         uncertainty=Uncertainty(),
+        calibration=Calibration(),
         solver=Solver(step_regularization=cfg.solver.step_regularization),
         source="",
     )

@@ -16,6 +16,7 @@ from festgp.track.geometry import Track
 
 G = 9.81
 """Gravitational acceleration (m/s^2)."""
+GG_ELLIPSE = ("off", "brake", "brake-drive")
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,13 @@ class QSSCar:
 
     ``max_brake_decel_mps2`` = inf means braking is limited by grip only; likewise
     ``max_drive_force_n`` = inf leaves traction to grip and power.
+
+    ``gg_ellipse``: which finite longitudinal limits (``"brake"``, ``"brake-drive"``) are the
+    semi-axes of a g-g ellipse whose lateral semi-axis is the grip,
+    a_x <= a_x,max sqrt(1 - (a_y / a_y,max)^2), as quasi-steady lap simulations of cars whose
+    brakes or motors, not the tyres, limit straight-line acceleration do (e.g. Brayshaw &
+    Harrison 2005). ``"off"``: the friction circle, only clipped at those limits, so a car
+    cornering near its grip may still brake at nearly the limit.
     """
 
     mass_kg: float
@@ -35,6 +43,7 @@ class QSSCar:
     max_drive_force_n: float = math.inf
     max_brake_decel_mps2: float = math.inf
     v_max_mps: float = 30.6
+    gg_ellipse: str = "off"
 
     def __post_init__(self):
         for name in ("mass_kg", "mu", "air_density_kgpm3", "max_power_w", "v_max_mps"):
@@ -43,6 +52,8 @@ class QSSCar:
         for name in ("downforce_area_m2", "drag_area_m2"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"QSSCar.{name} must be non-negative, got {getattr(self, name)}")
+        if self.gg_ellipse not in GG_ELLIPSE:
+            raise ValueError(f"QSSCar.gg_ellipse must be one of {GG_ELLIPSE}: {self.gg_ellipse!r}")
         for name in ("max_drive_force_n", "max_brake_decel_mps2"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"QSSCar.{name} must be positive, got {getattr(self, name)}")
@@ -71,23 +82,35 @@ def cornering_speed_limit(kappa, car: QSSCar, mu_scale=1.0) -> np.ndarray:
     return np.minimum(v, car.v_max_mps)
 
 
-def _long_grip(car: QSSCar, v: float, k: float, m: float) -> float:
-    """Longitudinal force left on the friction circle (mu scaled by m) cornering at v on k."""
+def _long_share(car: QSSCar, v: float, k: float, m: float) -> float:
+    """sqrt(1 - (F_y / F_grip)^2): the share of the friction circle (mu scaled by m) that
+    cornering at v on k leaves to longitudinal force."""
     total = m * car.grip_n(v)
     lateral = car.mass_kg * v * v * k
-    return math.sqrt(max(total * total - lateral * lateral, 0.0))
+    return math.sqrt(max(1.0 - (lateral / total) ** 2, 0.0)) if total > 0.0 else 0.0
+
+
+def _limit(car: QSSCar, force_limit_n: float, share: float, total_n: float, ellipse: bool) -> float:
+    """min(force limit, grip left) on the circle; the limit times ``share`` on the ellipse."""
+    if ellipse and math.isfinite(force_limit_n):
+        return min(force_limit_n * share, share * total_n)
+    return min(force_limit_n, share * total_n)
 
 
 def _accel(car: QSSCar, v: float, k: float, m: float) -> float:
     """Forward acceleration: min(drive force, P / v, grip left) minus drag, over mass."""
     power_force = car.max_power_w / v if v > 1e-9 else math.inf
-    drive = min(car.max_drive_force_n, power_force, _long_grip(car, v, k, m))
+    share = _long_share(car, v, k, m)
+    ellipse = car.gg_ellipse == "brake-drive"
+    drive = min(power_force, _limit(car, car.max_drive_force_n, share, m * car.grip_n(v), ellipse))
     return (drive - car.drag_n(v)) / car.mass_kg
 
 
 def _decel(car: QSSCar, v: float, k: float, m: float) -> float:
     """Braking deceleration: min(brake limit, grip left) plus drag, over mass."""
-    brake = min(car.mass_kg * car.max_brake_decel_mps2, _long_grip(car, v, k, m))
+    share = _long_share(car, v, k, m)
+    ellipse = car.gg_ellipse != "off"
+    brake = _limit(car, car.mass_kg * car.max_brake_decel_mps2, share, m * car.grip_n(v), ellipse)
     return (brake + car.drag_n(v)) / car.mass_kg
 
 

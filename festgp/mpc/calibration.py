@@ -1,0 +1,149 @@
+"""Steering calibration between the MPC's model and the rack: estimated online, applied to the
+command.
+
+The wheels turn delta_real = g delta_sent + b for a sent angle delta_sent (the thesis's map was
+never validated, 4.1: the FEST18 plant assumes b = 0.4 deg, g = 0.95). A model that does not
+know (g, b) steers a little wrong everywhere; the MPC then runs tens of centimetres off its path
+on every straight and wide in every corner of one hand (measured on FSG: ``experiments/
+mpc_fsg.py``). This layer keeps the MPC's model as it is and translates its steering angle
+into the angle to send, delta_sent = (g_m delta_model + b_m - b) / g with (g_m, b_m) the model's
+own calibration, and back for the angle last sent.
+
+Online, (g, b) come from recursive least squares on the steady-state yaw rate of the linear
+bicycle, r = v_x delta_real / (L + K v_x^2) (Gillespie eq. 6-15; K:
+:func:`festgp.physics.dynamic.understeer_gradient`), with delta_real the sent angle one
+steering delay earlier: y = r, phi = G(v_x) [delta_sent, 1], theta = [g, b]. A sample counts only
+where that relation holds: speed above ``min_speed_mps``, lateral acceleration below
+``max_lateral_accel_mps2`` (linear tyres) and the sent angle steady over ``steady_window_s``
+before it reached the wheels. Exponential forgetting (Ljung, *System Identification*, 11.2)
+follows slow changes. Each update is a 2 x 2 rank-one step (a few microseconds).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from festgp.mpc.config import Calibration
+from festgp.mpc.learned import vehicle_of
+from festgp.physics.dynamic import understeer_gradient
+
+
+class SteeringCalibration:
+    """Maps the model's steering angle to the angle sent and back; estimates (g, b) online.
+
+    ``params``: the MPC's vehicle (its own calibration and understeer gradient); ``delay_s``:
+    how long a sent angle takes to reach the wheels (dead time plus the actuator's lag).
+    """
+
+    def __init__(self, params, cfg: Calibration, delay_s: float):
+        self.cfg = cfg
+        vehicle = vehicle_of(params)
+        self.model_gain = float(vehicle.steering.gain)
+        self.model_offset = float(vehicle.steering.offset_rad)
+        self.wheelbase_m = float(vehicle.chassis.wheelbase_m)
+        self._v_grid = np.linspace(0.0, 40.0, 81)
+        self._k_grid = np.array([float(understeer_gradient(v, vehicle)) for v in self._v_grid])
+        self.delay_s = float(delay_s)
+        self.reset()
+
+    def reset(self) -> None:
+        c = self.cfg
+        self.theta = np.array([c.gain, math.radians(c.offset_deg)])
+        self.cov = np.diag([c.prior_gain_std**2, math.radians(c.prior_offset_std_deg) ** 2])
+        self.samples = 0
+        self.sent: deque = deque()  # (t, delta_sent) over the last delay + window
+
+    # ------------------------------------------------------------------ mapping
+    @property
+    def active(self) -> tuple[float, float]:
+        """(g, b) in use: the estimate once ``min_samples`` samples are in, else the prior."""
+        c = self.cfg
+        if c.mode == "off":
+            return 1.0, 0.0
+        if c.mode == "online" and self.samples < c.min_samples:
+            return c.gain, math.radians(c.offset_deg)
+        g, b = self.theta
+        lim = math.radians(c.max_offset_deg)
+        return float(np.clip(g, c.gain_min, c.gain_max)), float(np.clip(b, -lim, lim))
+
+    def to_model(self, delta_sent_rad: float) -> float:
+        """The model's angle that turns the wheels as ``delta_sent_rad`` does."""
+        if self.cfg.mode == "off":
+            return delta_sent_rad
+        g, b = self.active
+        return (g * delta_sent_rad + b - self.model_offset) / self.model_gain
+
+    def to_sent(self, delta_model_rad: float) -> float:
+        """The angle to send so that the wheels turn as the model's ``delta_model_rad``."""
+        if self.cfg.mode == "off":
+            return delta_model_rad
+        g, b = self.active
+        return (self.model_gain * delta_model_rad + self.model_offset - b) / g
+
+    # ------------------------------------------------------------------ estimation
+    def yaw_gain(self, vx_mps: float) -> float:
+        """Steady-state yaw rate per wheel angle, v_x / (L + K v_x^2) (1/s)."""
+        k = float(np.interp(vx_mps, self._v_grid, self._k_grid))
+        return vx_mps / (self.wheelbase_m + k * vx_mps * vx_mps)
+
+    def record(self, t_s: float, delta_sent_rad: float) -> None:
+        """The angle sent at ``t_s`` (call once per command)."""
+        if math.isfinite(t_s) and math.isfinite(delta_sent_rad):
+            self.sent.append((float(t_s), float(delta_sent_rad)))
+            keep = self.delay_s + self.cfg.steady_window_s + 0.2  # one older sample stays
+            while len(self.sent) > 2 and self.sent[1][0] < t_s - keep:
+                self.sent.popleft()
+
+    def _steady_wheel_angle(self, t_s: float) -> float | None:
+        """The sent angle at the wheels at ``t_s`` if it was steady over the window, else None."""
+        if len(self.sent) < 2:
+            return None
+        t_at = t_s - self.delay_s
+        t_from = t_at - self.cfg.steady_window_s
+        if self.sent[0][0] > t_from:
+            return None
+        vals = [d for t, d in self.sent if t_from - 1e-9 <= t <= t_at + 1e-9]
+        if len(vals) < 2 or max(vals) - min(vals) > self.cfg.steady_tolerance_rad:
+            return None
+        return float(vals[-1])  # the latest sent by t - delay: the one at the wheels
+
+    def update(self, t_s: float, vx_mps: float, yaw_rate_radps: float) -> bool:
+        """One RLS step from a yaw-rate measurement at ``t_s``; True if the sample was used."""
+        c = self.cfg
+        if c.mode != "online":
+            return False
+        if not all(math.isfinite(v) for v in (t_s, vx_mps, yaw_rate_radps)):
+            return False
+        if vx_mps < c.min_speed_mps or abs(vx_mps * yaw_rate_radps) > c.max_lateral_accel_mps2:
+            return False
+        delta = self._steady_wheel_angle(t_s)
+        if delta is None:
+            return False
+        phi = self.yaw_gain(vx_mps) * np.array([delta if c.estimate_gain else 0.0, 1.0])
+        if not c.estimate_gain:  # the gain is the prior's: r - G g delta is the offset's
+            yaw_rate_radps -= self.yaw_gain(vx_mps) * self.theta[0] * delta
+        prior = c.prior_gain_std**2 + math.radians(c.prior_offset_std_deg) ** 2
+        # forget only while the covariance is below the prior's (an unexcited direction, the
+        # gain on a straight, must not grow without bound)
+        p = self.cov / c.forgetting if np.trace(self.cov) < prior else self.cov
+        s = float(phi @ p @ phi) + c.yaw_rate_std_radps**2
+        gain = p @ phi / s
+        resid = yaw_rate_radps - float(phi @ self.theta)
+        self.theta = self.theta + gain * resid
+        self.cov = p - np.outer(gain, phi @ p)
+        self.samples += 1
+        return True
+
+    def statistics(self) -> dict:
+        g, b = self.active
+        return {
+            "mode": self.cfg.mode,
+            "gain": g,
+            "offset_deg": math.degrees(b),
+            "samples": self.samples,
+            "gain_std": float(math.sqrt(max(self.cov[0, 0], 0.0))),
+            "offset_std_deg": float(math.degrees(math.sqrt(max(self.cov[1, 1], 0.0)))),
+        }
