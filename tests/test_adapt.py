@@ -257,10 +257,18 @@ over the x0.7 patch slides off the track before anything can adapt; at 0.65 the 
 patch so calmly that the initial GP's error there (1.0 m/s^2) is hardly above the rest (0.8), and
 adaptation has nothing to show."""
 MPC_OPTIONS = {
-    "reference": {"speed_caution": CAUTION, "grip_caution": 1.0, "path": "centre"},
+    "reference": {
+        "speed_caution": CAUTION,
+        "grip_caution": 1.0,
+        "path": "centre",
+        "gg_ellipse": "off",
+    },
+    "constraints": {"speed_over_target_mps": 0.0, "speed_max_mps": 0.0},
+    "calibration": {"mode": "off"},
     "solver": {"time_budget_ms": 200.0},
 }
-"""A wide solver time budget: the runs do not depend on the load of the test machine."""
+"""The target-speed rules the caution was measured with (as the ablation's controllers), and a
+wide solver time budget: the runs do not depend on the load of the test machine."""
 PATCH_M = (220.0, 300.0)  # data/plants/fest18_friction_drop.yaml
 
 

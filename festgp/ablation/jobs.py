@@ -23,8 +23,8 @@ def controller_options(controller: str, caution: float, gp: str | None) -> dict:
     """Options of festgp.sim.session.make_controller for one ablation controller."""
     # The ablation's caution scales the whole QSS profile (the road's grip as the model has it)
     # of the centre line: the cautions were chosen there, and every controller drives the same path
-    # with the same target-speed rules (circle, no speed cap) and no steering calibration layer
-    # (the GP learns the calibration error with the rest of the residual).
+    # with the same target-speed rules (circle, no speed cap, the car's top speed) and no steering
+    # calibration layer (the GP learns the calibration error with the rest of the residual).
     ref = {
         "speed_caution": float(caution),
         "grip_caution": 1.0,
@@ -33,7 +33,7 @@ def controller_options(controller: str, caution: float, gp: str | None) -> dict:
     }
     opts: dict = {
         "reference": ref,
-        "constraints": {"speed_over_target_mps": 0.0},
+        "constraints": {"speed_over_target_mps": 0.0, "speed_max_mps": 0.0},
         "calibration": {"mode": "off"},
     }
     if controller != "mpc":
