@@ -61,8 +61,9 @@ def main() -> None:
     args = ap.parse_args()
     results = {}
     runs = [(tr, v, VARIANTS[v], s) for tr in args.track for s in args.seeds for v in args.variants]
+    tracks = {name: load_track(name) for name in args.track}
     for track_name, variant, options, seed in runs:
-        track = load_track(track_name)
+        track = tracks[track_name]
         name = variant if len(args.seeds) == 1 else f"{variant} seed {seed}"
         if len(args.track) > 1:
             name = f"{Path(track_name).stem} {name}"

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from festgp.ablation.jobs import controller_options
 from festgp.control.base import Command, StateEstimate
 from festgp.gp import GPError, TrainConfig, predict, train_gp
 from festgp.gp.online import OnlineConfig, update
@@ -257,18 +258,12 @@ over the x0.7 patch slides off the track before anything can adapt; at 0.65 the 
 patch so calmly that the initial GP's error there (1.0 m/s^2) is hardly above the rest (0.8), and
 adaptation has nothing to show."""
 MPC_OPTIONS = {
-    "reference": {
-        "speed_caution": CAUTION,
-        "grip_caution": 1.0,
-        "path": "centre",
-        "gg_ellipse": "off",
-    },
-    "constraints": {"speed_over_target_mps": 0.0, "speed_max_mps": 0.0},
-    "calibration": {"mode": "off"},
+    **controller_options("mpc", CAUTION, None),
     "solver": {"time_budget_ms": 200.0},
 }
-"""The target-speed rules the caution was measured with (as the ablation's controllers), and a
-wide solver time budget: the runs do not depend on the load of the test machine."""
+"""The ablation's target-speed rules (festgp.ablation.jobs: the centre line and the rules its
+cautions were measured with) at CAUTION, and a wide solver time budget: the runs do not depend
+on the load of the test machine."""
 PATCH_M = (220.0, 300.0)  # data/plants/fest18_friction_drop.yaml
 
 

@@ -21,6 +21,7 @@ follows slow changes. Each update is a 2 x 2 rank-one step (a few microseconds).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 
@@ -44,8 +45,7 @@ class SteeringCalibration:
         self.model_gain = float(vehicle.steering.gain)
         self.model_offset = float(vehicle.steering.offset_rad)
         self.wheelbase_m = float(vehicle.chassis.wheelbase_m)
-        self._v_grid = np.linspace(0.0, 40.0, 81)
-        self._k_grid = np.array([float(understeer_gradient(v, vehicle)) for v in self._v_grid])
+        self._vehicle = vehicle
         self.delay_s = float(delay_s)
         self.reset()
 
@@ -84,9 +84,16 @@ class SteeringCalibration:
         return (self.model_gain * delta_model_rad + self.model_offset - b) / g
 
     # ------------------------------------------------------------------ estimation
+    V_GRID_MPS = np.linspace(0.0, 40.0, 81)
+
+    @functools.cached_property
+    def _k_grid(self) -> np.ndarray:
+        """K(v_x) on V_GRID_MPS, built on first use (only online estimation needs it)."""
+        return np.asarray(understeer_gradient(self.V_GRID_MPS, self._vehicle), dtype=float)
+
     def yaw_gain(self, vx_mps: float) -> float:
         """Steady-state yaw rate per wheel angle, v_x / (L + K v_x^2) (1/s)."""
-        k = float(np.interp(vx_mps, self._v_grid, self._k_grid))
+        k = float(np.interp(vx_mps, self.V_GRID_MPS, self._k_grid))
         return vx_mps / (self.wheelbase_m + k * vx_mps * vx_mps)
 
     def record(self, t_s: float, delta_sent_rad: float) -> None:
@@ -122,9 +129,10 @@ class SteeringCalibration:
         delta = self._steady_wheel_angle(t_s)
         if delta is None:
             return False
-        phi = self.yaw_gain(vx_mps) * np.array([delta if c.estimate_gain else 0.0, 1.0])
+        yaw_gain = self.yaw_gain(vx_mps)
+        phi = yaw_gain * np.array([delta if c.estimate_gain else 0.0, 1.0])
         if not c.estimate_gain:  # the gain is the prior's: r - G g delta is the offset's
-            yaw_rate_radps -= self.yaw_gain(vx_mps) * self.theta[0] * delta
+            yaw_rate_radps -= yaw_gain * self.theta[0] * delta
         prior = c.prior_gain_std**2 + math.radians(c.prior_offset_std_deg) ** 2
         # forget only while the covariance is below the prior's (an unexcited direction, the
         # gain on a straight, must not grow without bound)

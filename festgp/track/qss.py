@@ -82,35 +82,32 @@ def cornering_speed_limit(kappa, car: QSSCar, mu_scale=1.0) -> np.ndarray:
     return np.minimum(v, car.v_max_mps)
 
 
-def _long_share(car: QSSCar, v: float, k: float, m: float) -> float:
-    """sqrt(1 - (F_y / F_grip)^2): the share of the friction circle (mu scaled by m) that
-    cornering at v on k leaves to longitudinal force."""
+def _long_force(car: QSSCar, v: float, k: float, m: float, limit_n: float, ellipse: bool) -> float:
+    """Longitudinal force left cornering at v on k (mu scaled by m), at most ``limit_n``.
+
+    Friction circle: min(limit, sqrt(F_grip^2 - F_y^2)). ``ellipse`` (and a finite limit): the
+    limit scaled by the share sqrt(1 - (F_y / F_grip)^2) that cornering leaves.
+    """
     total = m * car.grip_n(v)
     lateral = car.mass_kg * v * v * k
-    return math.sqrt(max(1.0 - (lateral / total) ** 2, 0.0)) if total > 0.0 else 0.0
-
-
-def _limit(car: QSSCar, force_limit_n: float, share: float, total_n: float, ellipse: bool) -> float:
-    """min(force limit, grip left) on the circle; the limit times ``share`` on the ellipse."""
-    if ellipse and math.isfinite(force_limit_n):
-        return min(force_limit_n * share, share * total_n)
-    return min(force_limit_n, share * total_n)
+    share = math.sqrt(max(1.0 - (lateral / total) ** 2, 0.0)) if total > 0.0 else 0.0
+    if ellipse and math.isfinite(limit_n):
+        return share * min(limit_n, total)
+    return min(limit_n, share * total)
 
 
 def _accel(car: QSSCar, v: float, k: float, m: float) -> float:
     """Forward acceleration: min(drive force, P / v, grip left) minus drag, over mass."""
     power_force = car.max_power_w / v if v > 1e-9 else math.inf
-    share = _long_share(car, v, k, m)
     ellipse = car.gg_ellipse == "brake-drive"
-    drive = min(power_force, _limit(car, car.max_drive_force_n, share, m * car.grip_n(v), ellipse))
+    drive = min(power_force, _long_force(car, v, k, m, car.max_drive_force_n, ellipse))
     return (drive - car.drag_n(v)) / car.mass_kg
 
 
 def _decel(car: QSSCar, v: float, k: float, m: float) -> float:
     """Braking deceleration: min(brake limit, grip left) plus drag, over mass."""
-    share = _long_share(car, v, k, m)
-    ellipse = car.gg_ellipse != "off"
-    brake = _limit(car, car.mass_kg * car.max_brake_decel_mps2, share, m * car.grip_n(v), ellipse)
+    limit = car.mass_kg * car.max_brake_decel_mps2
+    brake = _long_force(car, v, k, m, limit, car.gg_ellipse != "off")
     return (brake + car.drag_n(v)) / car.mass_kg
 
 
