@@ -326,6 +326,10 @@ def test_fresh_velocities_replace_the_prediction_at_the_estimate_time(params):
     assert out[0] == pytest.approx(10.0 * 0.25 + 0.5 * 2.0 * 0.25**2, rel=1e-3)
     held, _ = pred.predict(x, 0.0, 0.1, 0.15, buf, fresh={3: 10.0})
     assert held[3] == pytest.approx(10.0 + 2.0 * 0.15, rel=1e-4)  # nothing added twice
+    # no actuation time, and the pose's age fills the scan exactly: taken at its end
+    now, h = pred.predict(x, 0.0, 0.08, 0.0, buf, fresh={3: 10.2})
+    assert h == pytest.approx(0.08) and now[3] == 10.2
+    assert now[0] == pytest.approx(10.0 * 0.08 + 0.5 * 2.0 * 0.08**2, rel=1e-3)
 
 
 def test_target_speed_brakes_and_drives_within_the_acceleration_bounds(params, track):

@@ -88,3 +88,30 @@ def test_a_bound_outside_the_pattern_is_not_factorised():
     sens = KKTSensitivity(p_mat, a_mat, g_mat, (0, N_PAR), bounded[1:])
     assert not sens.factor(p_mat.data, a_mat.data, g_mat.data, h_l, h_u, x_l, x_u, res0)
     assert sens.corrected(np.zeros(N_PAR), 1e-9, 1e-9, 10)[0] is None
+
+
+def test_compiled_solves_match_dense_linear_algebra():
+    """The homotopy's kernels: the LDL' back-substitution (QDLDL's factors of a quasi-definite
+    matrix) and the small dense solve, which falls back to least squares when singular."""
+    import qdldl
+
+    from festgp.mpc.homotopy import _small_solve, ldl_solve
+
+    rng = np.random.default_rng(3)
+    h = rng.normal(size=(6, 6))
+    a = rng.normal(size=(3, 6))
+    kkt = np.block([[h @ h.T + np.eye(6), a.T], [a, -1e-3 * np.eye(3)]])
+    low, diag, perm = qdldl.Solver(sp.triu(sp.csc_matrix(kkt), format="csc"), upper=True).factors()
+    low = sp.csc_matrix(low)
+    b = rng.normal(size=9)
+    x = ldl_solve(
+        low.indptr.astype(np.int64), low.indices.astype(np.int64), low.data, 1.0 / diag,
+        np.asarray(perm, dtype=np.int64), b,
+    )  # fmt: skip
+    np.testing.assert_allclose(x, np.linalg.solve(kkt, b), rtol=1e-10, atol=1e-12)
+    m = rng.normal(size=(4, 4))
+    np.testing.assert_allclose(_small_solve(m, b[:4]), np.linalg.solve(m, b[:4]), rtol=1e-10)
+    singular = np.array([[1.0, 2.0], [2.0, 4.0]])
+    np.testing.assert_allclose(
+        _small_solve(singular, np.array([1.0, 2.0])), np.linalg.lstsq(singular, [1.0, 2.0])[0]
+    )

@@ -91,6 +91,12 @@ class SteeringCalibration:
         """K(v_x) on V_GRID_MPS, built on first use (only online estimation needs it)."""
         return np.asarray(understeer_gradient(self.V_GRID_MPS, self._vehicle), dtype=float)
 
+    def warm_up(self) -> None:
+        """Build K(v_x) now if online estimation will need it (0.2-0.3 s of JAX calls, which
+        the first estimate made inside a control step before)."""
+        if self.cfg.mode == "online":
+            _ = self._k_grid
+
     def yaw_gain(self, vx_mps: float) -> float:
         """Steady-state yaw rate per wheel angle, v_x / (L + K v_x^2) (1/s)."""
         k = float(np.interp(vx_mps, self.V_GRID_MPS, self._k_grid))

@@ -224,6 +224,7 @@ class MPCController:
             if self.propagate is not None:
                 np.asarray(self.propagate(z, w, self.model_params)[0])
         self.predictor.warm_up()
+        self.calibration.warm_up()
 
     # ------------------------------------------------------------------ helpers
     def _project(self, xy) -> float:

@@ -54,22 +54,26 @@ _CACHE: dict = {}
 
 
 def _compile(vehicle, learned: bool, dt: float):
-    """Jitted ``run(x0, deltas, accels, active, gp)``: RK4 steps of ``dt`` (masked by ``active``)
-    with the wheel angles ``deltas`` and the accelerations sent."""
+    """Jitted ``run(x0, deltas, accels, active, replace, fresh_mask, fresh_values, gp)``: RK4
+    steps of ``dt`` (masked by ``active``) with the wheel angles ``deltas`` and the
+    accelerations sent; before each step where ``replace`` is set, the states in
+    ``fresh_mask`` take ``fresh_values`` (the measurements at the estimate's time)."""
     model = augmented(dynamic_bicycle)
 
-    def run(x0, deltas, accels, active, gp):
+    def run(x0, deltas, accels, active, replace, fresh_mask, fresh_values, gp):
         p = LearnedParams(vehicle, gp) if learned else vehicle
         x0 = x0.at[IDELTA].set(deltas[0])
 
         def body(x, inp):
-            d0, d1, a, on = inp
+            d0, d1, a, on, rep = inp
+            x = jnp.where(rep & fresh_mask, fresh_values, x)
             u = jnp.stack([a, (d1 - d0) / dt])
             xn = rk4_step(model, x, u, p, dt)
             xn = xn.at[IDELTA].set(d1)
             return jnp.where(on, xn, x), None
 
-        x, _ = jax.lax.scan(body, x0, (deltas[:-1], deltas[1:], accels, active))
+        inputs = (deltas[:-1], deltas[1:], accels, active, replace)
+        x, _ = jax.lax.scan(body, x0, inputs)
         return x
 
     return jax.jit(run)
@@ -115,7 +119,8 @@ class DelayPredictor:
         x = np.zeros(7)
         for m in range(self.BUCKET, self.m + 1, self.BUCKET):
             z = np.zeros(m)
-            np.asarray(self._run(x, np.zeros(m + 1), z, z > 0, self._gp()))
+            off = z > 0
+            np.asarray(self._run(x, np.zeros(m + 1), z, off, off, x > 0, x, self._gp()))
 
     def predict(
         self,
@@ -130,32 +135,36 @@ class DelayPredictor:
 
         ``fresh``: states measured at ``time_s`` rather than at the pose time, by state index
         (the wheel-speed v_x and the IMU yaw rate, :class:`festgp.control.base.StateEstimate`):
-        the prediction then runs to ``time_s``, takes these values there and goes on to
+        the prediction runs to ``time_s``, takes these values there and goes on to
         ``time_s + actuation_s``, instead of integrating the accelerations of the pose's age
         onto a speed that has them already (on FSG that put the plan's initial v_x tenths of a
         m/s off the plant's when braking or accelerating). The steering entry of the result is
-        the angle at the wheels then (= the command in force at ``time_s``). Segments beyond
-        ``max_horizon_s`` are cut (the prediction is then short). Returns the state and the
-        seconds predicted.
+        the angle at the wheels then (= the command in force at ``time_s``). Predictions beyond
+        ``max_horizon_s`` are cut (the prediction is then short). One jitted call (two, one per
+        segment, cost 0.1 ms more per step). Returns the state and the seconds predicted.
         """
         x = np.asarray(x_pose, dtype=float)
         t_end = time_s + actuation_s
-        if not fresh:
-            return self._segment(x, pose_time_s, t_end, time_s, actuation_s, buffer)
-        x, h1 = self._segment(x, pose_time_s, time_s, time_s, actuation_s, buffer)
-        for i, v in fresh.items():
-            x[i] = v
-        x, h2 = self._segment(x, pose_time_s + h1, t_end, time_s, actuation_s, buffer)
-        return x, h1 + h2
 
-    def _segment(self, x, t0: float, t1: float, time_s: float, actuation_s: float, buffer):
-        """Integrate from ``t0`` to ``t1`` (s) with the accelerations sent (the last one held
-        after ``time_s``) and the wheel angles commanded ``actuation_s`` earlier."""
-        steps = min(round(max(t1 - t0, 0.0) / self.dt), self.m)
-        m = max(self.BUCKET * math.ceil(steps / self.BUCKET), self.BUCKET)
-        tau = t0 + self.dt * np.arange(m + 1)
+        def steps(t0: float, t1: float) -> int:
+            return round(max(t1 - t0, 0.0) / self.dt)
+
+        if fresh:
+            before = min(steps(pose_time_s, time_s), self.m)  # up to the measurements
+            after = min(steps(pose_time_s + before * self.dt, t_end), self.m - before)
+        else:
+            before, after = min(steps(pose_time_s, t_end), self.m), 0
+        total = before + after
+        m = max(self.BUCKET * math.ceil(total / self.BUCKET), self.BUCKET)
+        tau = pose_time_s + self.dt * np.arange(m + 1)
         a_sent, _ = buffer.at(np.minimum(tau[:-1], time_s))
         _, d_wheel = buffer.at(tau - actuation_s)
-        active = np.arange(m) < steps
-        x = self._run(np.asarray(x, dtype=float), d_wheel, a_sent, active, self._gp())
-        return np.array(x), steps * self.dt
+        idx = np.arange(m)
+        mask, values = np.zeros(len(x), dtype=bool), np.zeros(len(x))
+        for i, v in (fresh or {}).items():
+            mask[i], values[i] = True, v
+        replace = (idx == before) & bool(fresh)
+        x = np.array(self._run(x, d_wheel, a_sent, idx < total, replace, mask, values, self._gp()))
+        if fresh and before >= m:  # the measurements' time is the scan's end: replace there
+            x[mask] = values[mask]
+        return x, total * self.dt

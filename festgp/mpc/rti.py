@@ -111,6 +111,10 @@ class RTISolver:
         self.advanced_step = ocp.config.solver.feedback == "advanced-step"
         if self.advanced_step and not hasattr(self.qp, "sensitivity"):
             raise ValueError("solver.feedback 'advanced-step' needs qp_solver 'piqp'")
+        if self.advanced_step:
+            from festgp.mpc.sensitivity import warm_up
+
+            warm_up()  # the compiled homotopy, before the first step needs it
 
     def reset(self) -> None:
         """Forget the duals (a new run or a plan that was thrown away)."""

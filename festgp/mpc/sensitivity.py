@@ -29,15 +29,18 @@ gets (m_j; 0; 0). Each change costs one back-substitution and a small dense solv
 moves to the first row that becomes binding or multiplier that changes sign, changes the working
 set there, and continues until the new x0 is reached. The final solve is refined against the
 unregularised system (iterative refinement, as OSQP does with its quasi-definite KKT matrix).
+The homotopy's loop runs compiled (:mod:`festgp.mpc.homotopy`) on QDLDL's factors of K0.
 """
 
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import lapack
+
+from festgp.mpc.homotopy import homotopy, workspace
 
 # -e on the equality and working-row diagonal (quasi-definite, as OSQP's KKT). Unrefined it moves
 # the solution by about e x the multipliers (6e-4 on an MPC plan at 1e-9), and a tinier e loses
@@ -128,7 +131,14 @@ class KKTSensitivity:
         if self._m.nnz != len(order):
             raise AssertionError("duplicate entries in G")
         self._unbounded = np.setdiff1d(idx, self.bounded)
+        # index arrays as the compiled loop takes them (int64, contiguous), set once
+        self._m_indptr = self._m.indptr.astype(np.int64)
+        self._m_indices = self._m.indices.astype(np.int64)
+        self._full_indptr = full.indptr.astype(np.int64)
+        self._full_indices = full.indices.astype(np.int64)
+        self._x0_idx = (n + self.x0_rows).astype(np.int64)  # their multipliers' KKT rows
         self._solver = None
+        self._work = None  # the homotopy's work arrays, kept between calls
         self.factorised = False
 
     def factor(self, px, a_eq_data, g_data, h_l, h_u, x_l, x_u, result) -> bool:
@@ -177,9 +187,22 @@ class KKTSensitivity:
                 self._solver = self._qdldl.Solver(kkt, upper=True)
             else:
                 self._solver.update(kkt, upper=True)
+            low, diag, perm = self._solver.factors()  # K0 = P (I + L) D (I + L)' P'
         except (ValueError, RuntimeError):
             self._solver = None
             return False
+        low = sp.csc_matrix(low)
+        with np.errstate(divide="ignore"):
+            dinv = 1.0 / np.asarray(diag, dtype=np.float64)
+        if not np.all(np.isfinite(dinv)):
+            return False  # a zero pivot: K0 is singular
+        self._factors = (
+            low.indptr.astype(np.int64),
+            low.indices.astype(np.int64),
+            np.ascontiguousarray(low.data, dtype=np.float64),
+            dinv,
+            np.asarray(perm, dtype=np.int64),
+        )
         # The constant right-hand side: the working rows exactly at their bounds, and the force
         # of the free rows' (small, interior-point) multipliers, which K0 sets to zero.
         rhs = np.zeros(kkt.shape[0])
@@ -190,46 +213,13 @@ class KKTSensitivity:
         reg = np.concatenate([np.zeros(n), np.full(m, KKT_REG), np.where(active, KKT_REG, 0.0)])
         self._full.data = kkt.data[self._full_map]
         self._full.data[self._full_diag] += reg
-        self._x, self._mx, self._lo, self._hi = x, mx, lo, hi
+        self._x, self._mx = x, np.ascontiguousarray(mx, dtype=np.float64)
+        self._lo, self._hi = (np.ascontiguousarray(v, dtype=np.float64) for v in (lo, hi))
         self._active, self._upper = active, upper
         self._lam = np.where(active, lam, 0.0)
         self._fixed = lo == hi  # equality rows are never released
         self.factorised = True
         return True
-
-    # Bordering columns, by kind: "hold" a row outside W0 at a bound, (m_r; 0; e_r) with -1 on
-    # the bordered diagonal (its multiplier, decoupled in K0, then equals the bordering
-    # variable); "release" a row of W0, e_r (its multiplier pinned at zero, its row freed);
-    # "hold0" a released row of W0 at its other bound, (m_r; 0; 0) (its multiplier is the
-    # bordering variable).
-    def _entries(self, kind: str, r: int) -> tuple[np.ndarray, np.ndarray]:
-        """(indices, values) of the bordering column ``kind`` of row ``r``."""
-        lo, hi = self._m.indptr[r], self._m.indptr[r + 1]
-        lam = np.array([self.n + self.m + r])
-        if kind == "release":
-            return lam, np.ones(1)
-        if kind == "hold0":
-            return self._m.indices[lo:hi], self._m.data[lo:hi]
-        return np.append(self._m.indices[lo:hi], lam), np.append(self._m.data[lo:hi], 1.0)
-
-    def _refine(self, rhs, v, c, u, d, schur, target, zeta) -> np.ndarray:
-        """The primal step of the bordered system (columns ``c``, K0^-1 of them ``u``, their
-        bordered diagonal ``d``, Schur complement ``schur``; solution ``v``, ``zeta``) with K0's
-        regularisation taken out by iterative refinement (``REFINE_STEPS``), as OSQP refines its
-        quasi-definite KKT solves: a small regularisation biases the solution by about e x the
-        multipliers, a tinier one loses it to rounding."""
-        for _ in range(REFINE_STEPS):
-            r_v = rhs - self._full @ v
-            if zeta is None:
-                v = v + self._solver.solve(r_v)
-                continue
-            r_v -= c @ zeta
-            r_t = target - c.T @ v - d * zeta
-            y = self._solver.solve(r_v)
-            dz = np.linalg.solve(schur, c.T @ y - r_t)
-            v = v + y - u @ dz
-            zeta = zeta + dz
-        return v[: self.n]
 
     def corrected(self, d_x0: np.ndarray, tol: float, release_tol: float, max_changes: int):
         """The QP's solution for the x0 change ``d_x0`` (module docstring): follows the
@@ -237,134 +227,39 @@ class KKTSensitivity:
         as violated beyond ``tol`` (row units), a working row's multiplier as of the wrong
         sign beyond ``release_tol``. Returns (x, the worst violation of the QP's rows and
         bounds at x, active-set changes made, whether x is the QP's solution); x is None when
-        nothing is factorised."""
+        nothing is factorised. The loop runs compiled (:func:`festgp.mpc.homotopy.homotopy`)."""
         if not self.factorised:
             return None, math.inf, 0, False
-        n, lam0, rows = self.n, self.n + self.m, self.rows
-        rhs = self._rhs_c.copy()
-        rhs[n + self.x0_rows] += d_x0
-        v0 = self._solver.solve(rhs)
-        lo, hi = self._lo, self._hi
-        lo_t, hi_t = lo - tol, hi + tol
-        # (M x, multipliers) at this working set's end before bordering, and per column
-        mxl_v0 = np.concatenate([self._mx + self._m @ v0[:n], self._lam + v0[lam0:]])
-        cap = max_changes + 1
-        # The bordering columns (row, hold?): K0^-1 of each (u), (M u_x, u_lambda), and their
-        # Schur complement (module docstring; a hold column's diagonal is offset by its -1).
-        u_all = np.empty((len(v0), cap), order="F")
-        c_all = np.empty((len(v0), cap), order="F")  # the columns themselves
-        d_all = np.empty(cap)  # their bordered diagonal
-        e_all = np.empty((2 * rows, cap), order="F")
-        schur = np.empty((cap, cap), order="F")
-        c_v0, target = np.empty(cap), np.empty(cap)
-        cols: list = []  # (row, kind)
-        hold0 = np.zeros(cap, dtype=bool)  # columns whose bordering variable is a multiplier
-        hold0_row = np.zeros(cap, dtype=np.int64)
-        free = ~self._active  # rows outside the working set
-        movable = self._active & ~self._fixed  # working rows that may be released
-        sign = np.where(self._upper, 1.0, -1.0)  # multiplier sign of a working row's side
-        held = np.zeros(rows, dtype=bool)  # rows working through a hold or hold0 column
-        mxl_c = np.concatenate([self._mx, self._lam])  # the homotopy's current point
-        changes = 0
+        d_x0 = np.ascontiguousarray(d_x0, dtype=np.float64)
+        if d_x0.shape != self._x0_idx.shape:
+            raise ValueError(f"d_x0 has shape {d_x0.shape}, expected {self._x0_idx.shape}")
+        lp, li, lx, dinv, perm = self._factors
+        m = self._m
+        cap = int(max_changes) + 1
+        if self._work is None or self._work[0].shape[0] < cap:
+            self._work = workspace(cap, len(self._rhs_c), self.rows)
+        dx, worst, changes, ok = homotopy(
+            lp, li, lx, dinv, perm,
+            self._m_indptr, self._m_indices, m.data,
+            self._full_indptr, self._full_indices, self._full.data,
+            self._rhs_c, self._x0_idx, d_x0,
+            self._mx, self._lam, self._lo, self._hi, self._active, self._upper, self._fixed,
+            self.n, self.m, float(tol), float(release_tol), int(max_changes), REFINE_STEPS,
+            *self._work,
+        )  # fmt: skip
+        return self._x + dx, float(worst), int(changes), bool(ok)
 
-        def add(r: int, kind: str, t: float) -> None:
-            k = len(cols)
-            idx, val = self._entries(kind, r)
-            c_all[:, k] = 0.0
-            c_all[idx, k] = val
-            u = self._solver.solve(c_all[:, k])
-            u_all[:, k], d_all[k] = u, -1.0 if kind == "hold" else 0.0
-            e_all[:rows, k] = self._m @ u[:n]
-            e_all[rows:, k] = u[lam0:]
-            row = val @ u_all[idx, : k + 1]  # c_r' u_j, j <= k
-            schur[k, : k + 1] = row
-            schur[: k + 1, k] = row
-            schur[k, k] -= d_all[k]
-            c_v0[k], target[k] = val @ v0[idx], t
-            hold0[k], hold0_row[k] = kind == "hold0", r
-            cols.append((r, kind))
 
-        def remove(r: int, kind: str) -> None:
-            i, last = cols.index((r, kind)), len(cols) - 1
-            if i != last:  # the last column takes its place
-                u_all[:, i], e_all[:, i] = u_all[:, last], e_all[:, last]
-                c_all[:, i], d_all[i] = c_all[:, last], d_all[last]
-                c_v0[i], target[i] = c_v0[last], target[last]
-                hold0[i], hold0_row[i] = hold0[last], hold0_row[last]
-                schur[i, :last] = schur[last, :last]
-                schur[:last, i] = schur[:last, last]
-                schur[i, i] = schur[last, last]
-                cols[i] = cols[last]
-            cols.pop()
-
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            while True:
-                k = len(cols)
-                if k:
-                    *_, zeta, info = lapack.dgesv(schur[:k, :k], c_v0[:k] - target[:k])
-                    if info != 0:
-                        s_k = schur[:k, :k]
-                        zeta = np.linalg.lstsq(s_k, c_v0[:k] - target[:k], rcond=1e-12)[0]
-                    mxl_e = mxl_v0 - e_all[:, :k] @ zeta
-                    if hold0[:k].any():
-                        mxl_e[rows + hold0_row[:k][hold0[:k]]] = zeta[hold0[:k]]
-                else:
-                    zeta, mxl_e = None, mxl_v0
-                mx_e, lam_e = mxl_e[:rows], mxl_e[rows:]
-                ip = np.nonzero(free & ((mx_e < lo_t) | (mx_e > hi_t)))[0]
-                idl = np.nonzero(movable & (sign * lam_e < -release_tol))[0]
-                settled = len(ip) == 0 and len(idl) == 0
-                if settled or changes >= max_changes:
-                    if not settled:
-                        dx = v0[:n] if zeta is None else v0[:n] - u_all[:n, :k] @ zeta
-                    else:
-                        v = v0 if zeta is None else v0 - u_all[:, :k] @ zeta
-                        dx = self._refine(
-                            rhs, v, c_all[:, :k], u_all[:, :k], d_all[:k], schur[:k, :k],
-                            target[:k], zeta,
-                        )  # fmt: skip
-                        mx_e = self._mx + self._m @ dx
-                    viol = np.maximum(np.maximum(lo - mx_e, mx_e - hi), 0.0)
-                    worst = float(np.max(viol[free], initial=0.0))
-                    ok = settled and math.isfinite(worst) and bool(np.isfinite(dx).all())
-                    return self._x + dx, worst, changes, ok
-                # ratio test from the current point to this working set's end: the first row
-                # to reach its bound (primal) or multiplier to reach zero (dual), both as
-                # num / den with den > 0 (a row already past it: 0)
-                up_p = mx_e[ip] > hi[ip]
-                s_p = np.where(up_p, 1.0, -1.0)
-                num_p = s_p * (np.where(up_p, hi[ip], lo[ip]) - mxl_c[ip])
-                den_p = s_p * (mx_e[ip] - mxl_c[ip])
-                s_d = sign[idl]
-                lam_c = mxl_c[rows + idl]
-                num = np.concatenate([num_p, s_d * lam_c])
-                den = np.concatenate([den_p, s_d * (lam_c - lam_e[idl])])
-                tau = np.maximum(num, 0.0) / np.maximum(den, 1e-300)
-                j = int(np.argmin(tau))
-                t = min(float(tau[j]), 1.0)
-                if not math.isfinite(t):
-                    return self._x + v0[:n], math.inf, changes, False
-                mxl_c += t * (mxl_e - mxl_c)
-                changes += 1
-                if j < len(ip):  # a free row becomes binding at the bound it crosses
-                    r, up = int(ip[j]), bool(up_p[j])
-                    t_r = (hi[r] if up else lo[r]) - self._mx[r]
-                    if not self._active[r]:
-                        add(r, "hold", t_r)
-                        held[r] = True
-                    elif up == self._upper[r]:
-                        remove(r, "release")  # back into W0: its K0 row holds that bound
-                    else:  # released from one bound, binding at the other
-                        add(r, "hold0", t_r)
-                        held[r] = True
-                    free[r], movable[r] = False, not self._fixed[r]
-                    sign[r] = 1.0 if up else -1.0
-                else:  # a working row's multiplier reaches zero: it leaves the working set
-                    r = int(idl[j - len(ip)])
-                    if held[r]:
-                        held[r] = False
-                        remove(r, "hold" if not self._active[r] else "hold0")
-                    else:
-                        add(r, "release", -self._lam[r])
-                    free[r], movable[r] = True, False
-                mxl_c[rows + r] = 0.0
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the homotopy loop now, on a one-variable QP, so
+    that the first control step does not: compiled it takes seconds, loaded 0.1-0.3 s."""
+    one = sp.csc_matrix(np.ones((1, 1)))
+    sens = KKTSensitivity(one, one, one, (0, 1), np.zeros(0, dtype=np.int64))
+    res = SimpleNamespace(
+        x=np.zeros(1), z_l=np.zeros(1), z_u=np.zeros(1), s_l=np.ones(1), s_u=np.ones(1),
+        z_bl=np.zeros(1), z_bu=np.zeros(1), s_bl=np.ones(1), s_bu=np.ones(1),
+    )  # fmt: skip
+    inf = np.full(1, np.inf)
+    if not sens.factor(one.data, one.data, one.data, -inf, np.ones(1), -inf, inf, res):
+        raise AssertionError("warm-up QP not factorised")
+    sens.corrected(np.full(1, 2.0), 1e-9, 1e-9, 2)  # x = 2 crosses x <= 1: one change
