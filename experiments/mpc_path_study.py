@@ -31,7 +31,7 @@ import numpy as np
 from festgp.mpc.controller import MPCController
 from festgp.mpc.study import drive, make_plant
 from festgp.physics.params import load_car
-from festgp.sim.metrics import CONE_RADIUS_M, Footprint, _point_rect_distance
+from festgp.sim.metrics import Footprint, cone_clearances
 from festgp.sim.session import qss_reference
 from festgp.stats import percentiles
 from festgp.track import load_track
@@ -43,18 +43,14 @@ CHANGE_BINS = ((0, 0), (1, 3), (4, 10), (11, 10**6))
 def closest_passes(track, body, spacing_m: float = 8.0, count: int = 6):
     """(clearance m, side, index) of the closest passes to a cone, at most one per spacing_m."""
     corners = Footprint().corners(body[:, 0], body[:, 1], body[:, 2])
-    left, right = track.cones_left, track.cones_right
     clear = np.full(len(body), np.inf)
     side = np.zeros(len(body), dtype=int)
-    for sign, cones in ((1, left), (-1, right)):
-        for c in cones:
-            near = np.nonzero(np.linalg.norm(corners.mean(axis=1) - c, axis=1) < 3.0)[0]
-            if len(near) == 0:
-                continue
-            d = _point_rect_distance(c, corners[near]) - CONE_RADIUS_M
-            better = d < clear[near]
-            clear[near[better]] = d[better]
-            side[near[better]] = sign
+    for sign, cones in ((1, track.cones_left), (-1, track.cones_right)):
+        _, d = cone_clearances(cones, corners)
+        if len(d):
+            d = d.min(axis=0)
+            better = d < clear
+            clear[better], side[better] = d[better], sign
     s_centre = np.asarray(track.project(body[:, :2])[0])
     out, taken = [], []
     for i in np.argsort(clear):

@@ -9,6 +9,7 @@ one error of the caller's :class:`~festgp.errors.InputFileError` subclass naming
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,11 @@ def _value(tp, value, path: Path, error: type[InputFileError], where: str):
     if dataclasses.is_dataclass(tp):
         return build(tp, value, path, error, where + ".")
     origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):  # only "X | None" is used
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _value(args[0], value, path, error, where)
     if origin is tuple:
         (item,) = typing.get_args(tp)[:1]
         if not isinstance(value, list):

@@ -37,6 +37,30 @@ def test_overlapping_train_and_test_tracks_are_refused():
         validate(bad, "tiny")
 
 
+def test_rules_choose_what_the_caution_scales():
+    from festgp.ablation.jobs import controller_options
+    from festgp.mpc.config import load_mpc_config
+
+    old = controller_options("mpc", 0.8, None)
+    assert old["reference"]["speed_caution"] == 0.8 and old["reference"]["path"] == "centre"
+    assert old["calibration"] == {"mode": "off"} and "gp" not in old
+    new = controller_options("gp-mpc", 0.7, "gp.npz", rules="default")
+    assert new == {"reference": {"grip_caution": 0.7}, "gp": "gp.npz"}
+    cfg = load_mpc_config("default").replace(reference=new["reference"])
+    assert cfg.reference.path == "racing-line" and cfg.reference.grip_caution == 0.7
+    with pytest.raises(ValueError, match="unknown ablation rules"):
+        controller_options("mpc", 0.8, None, rules="fast")
+    with pytest.raises(AblationConfigError, match="rules"):
+        validate(replace(tiny(), rules="fast"), "tiny")
+
+
+def test_the_racing_ablation_config_loads():
+    from festgp.ablation.config import load_ablation_config
+
+    cfg = load_ablation_config("racing")
+    assert cfg.rules == "default" and cfg.race.rmse_caution in cfg.race.cautions
+
+
 @pytest.mark.slow
 def test_small_ablation_end_to_end(tmp_path):
     from festgp.ablation import run_ablation

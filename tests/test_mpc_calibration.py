@@ -76,6 +76,23 @@ def test_mapping_round_trips_and_uses_the_models_own_calibration(params):
     assert cal2.to_sent(0.1) == pytest.approx(0.1, abs=1e-15)
     off = SteeringCalibration(params, Calibration(mode="off"), 0.2)
     assert off.to_sent(0.1) == 0.1 and off.to_model(0.1) == 0.1
+    # no prior given: the model's own map (a fitted car's), so nothing changes until estimated
+    online = SteeringCalibration(knows, Calibration(mode="online"), 0.2)
+    assert online.active == pytest.approx((0.95, math.radians(0.4)), abs=1e-15)
+    assert online.to_sent(0.1) == pytest.approx(0.1, abs=1e-15)
+
+
+def test_an_unset_prior_reads_from_yaml(tmp_path):
+    from festgp.mpc.config import load_mpc_config
+
+    assert load_mpc_config("default").calibration.gain is None
+    f = tmp_path / "mpc.yaml"
+    f.write_text("calibration: {mode: fixed, gain: null, offset_deg: 0.3}\n")
+    cal = load_mpc_config(f).calibration
+    assert cal.gain is None and cal.offset_deg == 0.3
+    f.write_text("calibration: {gain: fast}\n")
+    with pytest.raises(MPCConfigError, match="expected a number"):
+        load_mpc_config(f)
 
 
 def test_bad_calibration_settings_are_refused(params):

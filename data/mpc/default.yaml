@@ -99,4 +99,6 @@ uncertainty: {enabled: true, track_sigmas: 1.0, lateral_sigmas: 1.0, friction_si
 # while driving from the yaw rate on near-straight, steady steering (festgp/mpc/calibration.py)
 # and taken off the angle sent. The gain is left at 1: the steady-state yaw gain it would come
 # from also holds the plant's torque vectoring and load transfer (it read 1.05 for a true 0.95).
-calibration: {mode: online, gain: 1.0, offset_deg: 0.0, estimate_gain: false}
+# The prior (gain, offset_deg unset) is the model's own steering map: 1 and 0 on the nominal car,
+# a fitted car's gain and offset otherwise (a prior of 1 undid a fitted gain of 0.94).
+calibration: {mode: online, estimate_gain: false}

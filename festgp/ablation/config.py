@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from festgp.ablation.jobs import RULES
 from festgp.errors import InputFileError
 from festgp.yamlconfig import load_config
 
@@ -69,6 +70,9 @@ class AblationConfig:
     gp: GPTraining = field(default_factory=GPTraining)
     race: Race = field(default_factory=Race)
     horizons_s: tuple[float, ...] = (0.5, 1.0, 2.0)
+    # the controllers' target-speed rules and what the cautions scale, in the recording, the
+    # tuning and the races (festgp.ablation.jobs.controller_options): "centre" or "default"
+    rules: str = "centre"
     source: str = ""
 
 
@@ -86,6 +90,7 @@ def validate(cfg: AblationConfig, path) -> None:
         "race.rmse_caution": 0 < cfg.race.rmse_caution <= 1.2,
         "race.laps": cfg.race.laps >= 2,
         "gp.n_inducing": cfg.gp.n_inducing >= 4,
+        "rules": cfg.rules in RULES,
     }
     overlap = set(cfg.recording.tracks) & set(cfg.race.test_tracks)
     if overlap:

@@ -19,23 +19,36 @@ SUMMARY_KEYS = (
 )
 
 
-def controller_options(controller: str, caution: float, gp: str | None) -> dict:
-    """Options of festgp.sim.session.make_controller for one ablation controller."""
-    # The ablation's caution scales the whole QSS profile (the road's grip as the model has it)
-    # of the centre line: the cautions were chosen there, and every controller drives the same path
-    # with the same target-speed rules (circle, no speed cap, the car's top speed) and no steering
-    # calibration layer (the GP learns the calibration error with the rest of the residual).
-    ref = {
-        "speed_caution": float(caution),
-        "grip_caution": 1.0,
-        "path": "centre",
-        "gg_ellipse": "off",
-    }
-    opts: dict = {
-        "reference": ref,
-        "constraints": {"speed_over_target_mps": 0.0, "speed_max_mps": 0.0},
-        "calibration": {"mode": "off"},
-    }
+RULES = ("centre", "default")
+"""Target-speed rules of the ablation's controllers (:func:`controller_options`)."""
+
+
+def controller_options(controller: str, caution: float, gp: str | None, rules="centre") -> dict:
+    """Options of festgp.sim.session.make_controller for one ablation controller.
+
+    ``rules="centre"``: the caution scales the whole QSS profile (the road's grip as the model
+    has it) of the centre line, with the target-speed rules the earlier ablations were measured
+    with (circle, no speed limit row, the car's top speed) and no steering calibration layer.
+    ``rules="default"``: the MPC's default rules (``data/mpc/default.yaml``: racing line, g-g
+    ellipse, speed limit row, 24 m/s) with the caution as the grip caution; the physics MPC then
+    estimates the steering offset online, a GP controller does not (the GP learns that error
+    with the rest of the residual: :class:`festgp.mpc.controller.MPCController`)."""
+    if rules not in RULES:
+        raise ValueError(f"unknown ablation rules {rules!r}; use one of {RULES}")
+    if rules == "default":
+        opts: dict = {"reference": {"grip_caution": float(caution)}}
+    else:
+        ref = {
+            "speed_caution": float(caution),
+            "grip_caution": 1.0,
+            "path": "centre",
+            "gg_ellipse": "off",
+        }
+        opts = {
+            "reference": ref,
+            "constraints": {"speed_over_target_mps": 0.0, "speed_max_mps": 0.0},
+            "calibration": {"mode": "off"},
+        }
     if controller != "mpc":
         opts["gp"] = gp
     return opts
@@ -53,6 +66,7 @@ def drive(
     gp: str | None = None,
     out: str,
     record: bool = False,
+    rules: str = "centre",
 ) -> dict:
     """One closed-loop run (festgp.sim.session.simulate); the summary's key figures."""
     from festgp.sim.session import simulate
@@ -64,7 +78,7 @@ def drive(
         plant_file=plant,
         out=Path(out),
         seed=seed,
-        controller_options=controller_options(controller, caution, gp),
+        controller_options=controller_options(controller, caution, gp, rules),
         record=record,
         show_progress=False,
         controller_car=car,

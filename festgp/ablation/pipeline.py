@@ -74,6 +74,7 @@ def record_training(cfg: AblationConfig, out: Path, address, workers, progress) 
                 seed=rc.seed + i,
                 out=str(out / "train" / f"{t}-c{c:g}"),
                 record=True,
+                rules=cfg.rules,
             ),
         )
         for t in rc.tracks
@@ -161,6 +162,7 @@ def _race_jobs(cfg, tracks, plants, seeds, controllers_cautions, car, gp, folder
                         car=str(car),
                         gp=str(gp),
                         out=str(folder / key),
+                        rules=cfg.rules,
                     )
                     jobs.append(Job(key=key, fn=JOB, kwargs=kw))
     return jobs
@@ -214,6 +216,7 @@ def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
         r = drive(
             track=track, controller="mpc", caution=cfg.race.rmse_caution, laps=2,
             plant="fest18_real", seed=0, car=str(car), out=str(folder), record=True,
+            rules=cfg.rules,
         )  # fmt: skip
         rows[track] = {}
         log = load_dataset(r["bag"])  # read once for the four validations
@@ -381,6 +384,7 @@ def run_ablation(
                     )
     summary = {
         "config": cfg.source,
+        "rules": cfg.rules,  # what the cautions scale (festgp.ablation.jobs.controller_options)
         "table": table,
         "comparison": comparison,
         "chosen_caution": chosen,

@@ -47,11 +47,16 @@ class SteeringCalibration:
         self.wheelbase_m = float(vehicle.chassis.wheelbase_m)
         self._vehicle = vehicle
         self.delay_s = float(delay_s)
+        # the prior (g, b): as configured, or the model's own steering map
+        self.prior = (
+            self.model_gain if cfg.gain is None else float(cfg.gain),
+            self.model_offset if cfg.offset_deg is None else math.radians(cfg.offset_deg),
+        )
         self.reset()
 
     def reset(self) -> None:
         c = self.cfg
-        self.theta = np.array([c.gain, math.radians(c.offset_deg)])
+        self.theta = np.array(self.prior)
         self.cov = np.diag([c.prior_gain_std**2, math.radians(c.prior_offset_std_deg) ** 2])
         self.samples = 0
         self.sent: deque = deque()  # (t, delta_sent) over the last delay + window
@@ -64,7 +69,7 @@ class SteeringCalibration:
         if c.mode == "off":
             return 1.0, 0.0
         if c.mode == "online" and self.samples < c.min_samples:
-            return c.gain, math.radians(c.offset_deg)
+            return self.prior
         g, b = self.theta
         lim = math.radians(c.max_offset_deg)
         return float(np.clip(g, c.gain_min, c.gain_max)), float(np.clip(b, -lim, lim))

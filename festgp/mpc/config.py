@@ -221,11 +221,13 @@ class Calibration:
     ``mode``: ``off`` (send the model's angle), ``fixed`` (wheels = ``gain`` x sent +
     ``offset_deg``, as given) or ``online`` (estimated while driving by recursive least squares,
     from that prior with standard deviations ``prior_*_std``; applied after ``min_samples``).
+    ``gain``/``offset_deg`` unset (None): the model's own steering map (a fitted vehicle's
+    gain and offset; 1 and 0 on the nominal car), so the layer never undoes a fit.
     """
 
     mode: str = "off"
-    gain: float = 1.0
-    offset_deg: float = 0.0
+    gain: float | None = None
+    offset_deg: float | None = None
     estimate_gain: bool = False
     min_speed_mps: float = 6.0
     max_lateral_accel_mps2: float = 6.0
@@ -337,8 +339,10 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "uncertainty.max_margin_m": cfg.uncertainty.max_margin_m >= 0,
         "uncertainty.max_lateral_fraction": 0 <= cfg.uncertainty.max_lateral_fraction < 1,
         "uncertainty.min_friction_factor": 0 < cfg.uncertainty.min_friction_factor <= 1,
-        "calibration.gain": cal.gain_min <= cal.gain <= cal.gain_max and cal.gain_min > 0,
-        "calibration.offset_deg": abs(cal.offset_deg) <= cal.max_offset_deg,
+        "calibration.gain": cal.gain_min > 0
+        and (cal.gain is None or cal.gain_min <= cal.gain <= cal.gain_max),
+        "calibration.offset_deg": cal.offset_deg is None
+        or abs(cal.offset_deg) <= cal.max_offset_deg,
         "calibration.forgetting": 0 < cal.forgetting <= 1,
         "calibration.prior_gain_std": cal.prior_gain_std > 0,
         "calibration.prior_offset_std_deg": cal.prior_offset_std_deg > 0,

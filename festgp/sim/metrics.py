@@ -127,14 +127,11 @@ class RunMetrics:
             self._cones(corners)
 
     def _cones(self, corners):
-        centre = corners.mean(axis=1)
-        near = np.nonzero(
-            np.min(np.linalg.norm(self.cones[None] - centre[:, None], axis=-1), axis=0) < 3.0
-        )[0]
-        for i in near:
-            d = _point_rect_distance(self.cones[i], corners)
-            self.min_cone_clearance = min(self.min_cone_clearance, float(np.min(d)) - CONE_RADIUS_M)
-            if i not in self.cones_hit and np.any(d < CONE_RADIUS_M):
+        near, clear = cone_clearances(self.cones, corners)
+        if len(near):
+            self.min_cone_clearance = min(self.min_cone_clearance, float(np.min(clear)))
+        for i, c in zip(near, clear, strict=True):
+            if np.any(c < 0.0):
                 self.cones_hit.add(int(i))
 
     def summary(self) -> dict:
@@ -152,6 +149,20 @@ class RunMetrics:
             "max_abs_vy_mps": self.max_abs_vy,
             "max_abs_slip_deg": [float(v) for v in np.rad2deg(self.max_abs_slip)],
         }
+
+
+def cone_clearances(cones, corners, within_m: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """Clearance (m) from the footprints ``corners`` (M, 4, 2) to the edge of each cone (N, 2)
+    that comes within ``within_m`` of a footprint's centre: (the cones' indices (K,), their
+    clearances (K, M)); <= 0 is a hit (cone radius CONE_RADIUS_M)."""
+    cones = np.asarray(cones, dtype=float).reshape(-1, 2)
+    if len(cones) == 0 or len(corners) == 0:
+        return np.zeros(0, dtype=int), np.zeros((0, len(corners)))
+    centre = corners.mean(axis=1)
+    dist = np.linalg.norm(cones[None] - centre[:, None], axis=-1)  # (M, N)
+    near = np.nonzero(np.min(dist, axis=0) < within_m)[0]
+    clear = np.array([_point_rect_distance(cones[i], corners) for i in near]) - CONE_RADIUS_M
+    return near, clear.reshape(len(near), len(corners))
 
 
 def _point_rect_distance(p, corners):

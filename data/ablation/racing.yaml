@@ -1,0 +1,20 @@
+# The full ablation (issue 5) under the MPC's default target-speed rules: every controller races
+# the racing line, brakes on the g-g ellipse, keeps the speed limit row and the 24 m/s top speed;
+# the caution is the grip caution (default 0.74). The physics-only MPC estimates the steering
+# offset online; the GP controllers do not (the GP learns it). Otherwise as default.yaml.
+#   festgp ablation --config racing --out out/ablation-racing --workers 2
+rules: default
+recording: {tracks: [trackdrive-11, trackdrive-12], controller: mpc, cautions: [0.55, 0.74], laps: 3,
+            plant: fest18_real, seed: 100}
+fit: {enabled: true, adam_steps: 150, lbfgs_steps: 10, horizon_s: 0.5}
+gp: {n_inducing: 50, steps: 300, step_s: 0.1, min_speed_mps: 4.0}
+race:
+  test_tracks: [festgp-trackdrive, trackdrive-21]
+  plants: [fest18_real, fest18_real_patch, fest18_real_bias]
+  seeds: [0, 1]
+  controllers: [mpc, gp-mean-mpc, gp-mpc]
+  cautions: [0.62, 0.68, 0.74, 0.8, 0.86]
+  tune_plant: fest18_real
+  rmse_caution: 0.74
+  laps: 2
+horizons_s: [0.5, 1.0, 2.0]
