@@ -141,7 +141,7 @@ class DelayPredictor:
         m/s off the plant's when braking or accelerating). The steering entry of the result is
         the angle at the wheels then (= the command in force at ``time_s``). Predictions beyond
         ``max_horizon_s`` are cut (the prediction is then short). One jitted call (two, one per
-        segment, cost 0.1 ms more per step). Returns the state and the seconds predicted.
+        segment, cost 0.05 ms more per FSG step). Returns the state and the seconds predicted.
         """
         x = np.asarray(x_pose, dtype=float)
         t_end = time_s + actuation_s
