@@ -89,10 +89,32 @@ def _small_solve(a, b):
     return x
 
 
+@njit(cache=True)
+def _column_dot(mp, mi, mx_data, lam0, kind, r, vec):
+    """c' vec for the bordering column of kind ``kind`` on row ``r``: its entries are M's row
+    r (hold, hold0) and a 1 at that row's multiplier (hold, release)."""
+    acc = 0.0
+    if kind != RELEASE:
+        for q in range(mp[r], mp[r + 1]):
+            acc += mx_data[q] * vec[mi[q]]
+    if kind != HOLD0:
+        acc += vec[lam0 + r]
+    return acc
+
+
+@njit(cache=True)
+def _column_axpy(mp, mi, mx_data, lam0, kind, r, alpha, vec):
+    """vec += alpha c for that column (:func:`_column_dot`)."""
+    if kind != RELEASE:
+        for q in range(mp[r], mp[r + 1]):
+            vec[mi[q]] += alpha * mx_data[q]
+    if kind != HOLD0:
+        vec[lam0 + r] += alpha
+
+
 def workspace(cap: int, size: int, rows: int) -> tuple:
     """Work arrays of :func:`homotopy` for ``cap`` bordering columns."""
     return (
-        np.empty((cap, size)),
         np.empty((cap, size)),
         np.empty((cap, 2 * rows)),
         np.empty((cap, cap)),
@@ -107,12 +129,13 @@ def homotopy(
     rhs_c, x0_idx, d_x0,  # K0's constant right-hand side, the x0 rows (KKT index), the change
     mx, lam, lo, hi, active, upper, fixed,  # the prepared solution's rows
     n, m, tol, release_tol, max_changes, refine_steps,
-    u_all, c_all, e_all, schur,  # workspace: (cap, size), (cap, size), (cap, 2 rows), (cap, cap)
+    u_all, e_all, schur,  # workspace: (cap, size), (cap, 2 rows), (cap, cap)
 ):  # fmt: skip
     """The homotopy of :meth:`KKTSensitivity.corrected`. Returns (dx, the worst violation of
     the free rows at dx, active-set changes made, whether dx is the QP's step). The workspace
-    (:func:`workspace`, cap = max_changes + 1 columns) is kept by the caller between calls: the
-    0.4 MB allocated afresh in every call cost about 0.15 ms of page faults in the control loop."""
+    (:func:`workspace`, cap = max_changes + 1 columns) is kept by the caller between calls:
+    allocated afresh in every call, the work arrays cost 0.09 ms per call in the control loop
+    (FSG, the median with no active-set change: 0.225 -> 0.132 ms)."""
     rows = mx.shape[0]
     size = rhs_c.shape[0]
     lam0 = n + m
@@ -129,7 +152,8 @@ def homotopy(
     cap = max_changes + 1
     if u_all.shape[0] < cap or u_all.shape[1] != size or e_all.shape[1] != 2 * rows:
         raise ValueError("homotopy workspace too small")
-    # u_all: K0^-1 of each bordering column, c_all: the columns, e_all: (M u_x, u_lambda)
+    # u_all: K0^-1 of each bordering column, e_all: (M u_x, u_lambda); the columns themselves
+    # follow from (col_row, col_kind) (:func:`_column_dot`)
     d_all = np.empty(cap)  # the bordered diagonal
     c_v0 = np.empty(cap)
     target = np.empty(cap)
@@ -196,18 +220,15 @@ def homotopy(
                         continue
                     r_t = np.empty(k)
                     for i in range(k):
-                        cv = 0.0
-                        for j in range(size):
-                            cv += c_all[i, j] * v[j]
-                            r_v[j] -= c_all[i, j] * zeta[i]
+                        kind, row = col_kind[i], col_row[i]
+                        cv = _column_dot(mp, mi, mx_data, lam0, kind, row, v)
+                        _column_axpy(mp, mi, mx_data, lam0, kind, row, -zeta[i], r_v)
                         r_t[i] = target[i] - cv - d_all[i] * zeta[i]
                     y = ldl_solve(lp, li, lx, dinv, perm, r_v)
                     cy = np.empty(k)
                     for i in range(k):
-                        acc = 0.0
-                        for j in range(size):
-                            acc += c_all[i, j] * y[j]
-                        cy[i] = acc - r_t[i]
+                        cy[i] = _column_dot(mp, mi, mx_data, lam0, col_kind[i], col_row[i], y)
+                        cy[i] -= r_t[i]
                     dz = _small_solve(schur[:k, :k], cy)
                     for i in range(k):
                         for j in range(size):
@@ -263,37 +284,19 @@ def homotopy(
             free[r] = True
             movable[r] = False
         if add_kind >= 0:
-            col = c_all[k]
-            col[:] = 0.0
-            lam_idx = lam0 + r
-            if add_kind != RELEASE:
-                for q in range(mp[r], mp[r + 1]):
-                    col[mi[q]] = mx_data[q]
-            if add_kind != HOLD0:
-                col[lam_idx] = 1.0
+            col = np.zeros(size)
+            _column_axpy(mp, mi, mx_data, lam0, add_kind, r, 1.0, col)
             u = ldl_solve(lp, li, lx, dinv, perm, col)
             u_all[k] = u
             d_all[k] = -1.0 if add_kind == HOLD else 0.0
             _csr_matvec(mp, mi, mx_data, u[:n], e_all[k, :rows])
             e_all[k, rows:] = u[lam0:]
-            # c_r' u_j for j <= k: the column's entries are M's row r and/or the multiplier
-            for j in range(k + 1):
-                acc = 0.0
-                if add_kind != RELEASE:
-                    for q in range(mp[r], mp[r + 1]):
-                        acc += mx_data[q] * u_all[j, mi[q]]
-                if add_kind != HOLD0:
-                    acc += u_all[j, lam_idx]
+            for j in range(k + 1):  # c_r' u_j, j <= k
+                acc = _column_dot(mp, mi, mx_data, lam0, add_kind, r, u_all[j])
                 schur[k, j] = acc
                 schur[j, k] = acc
             schur[k, k] -= d_all[k]
-            acc = 0.0
-            if add_kind != RELEASE:
-                for q in range(mp[r], mp[r + 1]):
-                    acc += mx_data[q] * v0[mi[q]]
-            if add_kind != HOLD0:
-                acc += v0[lam_idx]
-            c_v0[k] = acc
+            c_v0[k] = _column_dot(mp, mi, mx_data, lam0, add_kind, r, v0)
             target[k] = t_r
             col_row[k] = r
             col_kind[k] = add_kind
@@ -306,7 +309,6 @@ def homotopy(
             if i != last:
                 u_all[i] = u_all[last]
                 e_all[i] = e_all[last]
-                c_all[i] = c_all[last]
                 d_all[i] = d_all[last]
                 c_v0[i] = c_v0[last]
                 target[i] = target[last]
