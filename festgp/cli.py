@@ -220,28 +220,42 @@ def gp_train(
     car: Path = typer.Option(None, help="the (fitted) physics the GP corrects (festgp fit)"),
     inducing: int = typer.Option(50, help="inducing points per output"),
     steps: int = typer.Option(300, help="optimiser steps"),
+    reference: str = typer.Option(
+        "smoothed", help="velocities: smoothed (SLAM + IMU, offline) | slam | ground_truth"
+    ),
+    rate: float = typer.Option(50.0, help="grid the logs are read on (Hz)"),
+    step: float = typer.Option(0.02, help="time between training pairs (s)"),
+    features: str = typer.Option(
+        "vx,vy,r,delta,a,ddelta", help="GP inputs, comma-separated (festgp.gp.features)"
+    ),
 ) -> None:
     """Train the GP residual of the v_y and r dynamics on logged laps."""
     from rich.progress import Progress
 
-    from festgp.gp import TrainConfig, save_gp, train_gp
-    from festgp.gp.data import pairs_from_logs
-    from festgp.logs import load_dataset
+    from festgp.gp import FeatureSet, TrainConfig, save_gp, train_gp
+    from festgp.gp.data import pairs_from_logs, training_logs
     from festgp.physics.params import DEFAULT_CAR_FILE, load_car
-    from festgp.physics.sysid_data import from_dataset
 
     params = load_car(car or DEFAULT_CAR_FILE).params
-    logs = [from_dataset(load_dataset(b)) for b in bag]
-    pairs = pairs_from_logs(logs, params)
+    feature_set = FeatureSet(names=tuple(f.strip() for f in features.split(",") if f.strip()))
+    logs = training_logs(bag, reference, rate)
+    pairs = pairs_from_logs(logs, params, feature_set, step_s=step)
     typer.echo(f"{len(pairs)} training pairs from {len(bag)} log(s); dropped {pairs.dropped}")
     with Progress(transient=True) as bar:
         task = bar.add_task("GP training", total=steps)
         res = train_gp(
             pairs.x,
             pairs.y,
+            features=feature_set,
             config=TrainConfig(n_inducing=inducing, steps=steps),
-            progress=lambda step, *a: bar.update(task, completed=step),
-            provenance={"logs": [str(b) for b in bag], "physics": str(car or DEFAULT_CAR_FILE)},
+            progress=lambda k, *a: bar.update(task, completed=k),
+            provenance={
+                "logs": [str(b) for b in bag],
+                "physics": str(car or DEFAULT_CAR_FILE),
+                "reference": reference,
+                "rate_hz": rate,
+                "step_s": step,
+            },
         )
     path = save_gp(out, res.predictor, res.metadata())
     typer.echo(f"written {path}")

@@ -54,6 +54,20 @@ def test_rules_choose_what_the_caution_scales():
         validate(replace(tiny(), rules="fast"), "tiny")
 
 
+def test_gp_training_settings_are_checked():
+    """The GP's velocity source, features and pair step are validated with the config."""
+    cfg = tiny()
+    assert cfg.gp.reference == "smoothed" and "ddelta" in cfg.gp.features
+    bad = {
+        "gp.reference": replace(cfg.gp, reference="wheel_speeds"),
+        "gp.features": replace(cfg.gp, features=("vx", "speed")),
+        "gp.step_s": replace(cfg.gp, step_s=0.01),  # shorter than the 50 Hz grid
+    }
+    for name, gp in bad.items():
+        with pytest.raises(AblationConfigError, match=name.replace(".", r"\.")):
+            validate(replace(cfg, gp=gp), "tiny")
+
+
 def test_the_racing_ablation_config_loads():
     from festgp.ablation.config import load_ablation_config
 

@@ -170,3 +170,46 @@ def test_clear_errors(ideal_bag, params, tmp_path):
         validate_bag(ideal_bag, params, steering="torque")
     with pytest.raises(ValueError, match="loaded at 20 Hz, not rate_hz=10"):
         validate_bag(validation.load_dataset(ideal_bag, 20.0), params, rate_hz=10.0)
+
+
+def test_smoothed_velocities_beat_raw_slam_on_a_plant_log(real_bag):
+    """The offline SLAM + IMU smoother on the fest18_real plant's log (noisy, late SLAM, biased
+    IMU): v_y at least twice as close to the truth as the raw 10 Hz samples; the sysid/GP logs
+    built on it have every row fresh."""
+    from festgp.logs import load_dataset
+    from festgp.logs import topics as T
+    from festgp.logs.smoother import smooth_log
+    from festgp.physics.sysid_data import from_dataset
+
+    ds = load_dataset(real_bag, 50.0)
+    v, std = smooth_log(ds)  # smoothed at 100 Hz from the bag, on the 50 Hz grid
+    ok = ds.valid & (ds.gt("vx") > 3.0)
+    fresh = ok & (np.asarray(ds.age[T.SLAM_ODOM]) < 1 / ds.rate_hz - 1e-9)
+    for i, name in enumerate(("vx", "vy")):
+        smooth = np.sqrt(np.mean((v[ok, i] - ds.gt(name)[ok]) ** 2))
+        raw = np.sqrt(np.mean((ds.slam_v[fresh, i] - ds.gt(name)[fresh]) ** 2))
+        assert smooth < 0.5 * raw, (name, smooth, raw)
+    assert np.all(std[ok] > 0) and np.all(std[ok] < 0.05)
+    arr = from_dataset(ds, reference="smoothed", lap_s=100.0)
+    assert arr.age_s is None and np.allclose(arr.v[:, :2], v) and np.allclose(arr.v[:, 2], ds.imu_r)
+
+
+def test_gp_train_cli_on_a_plant_log(real_bag, tmp_path):
+    """`festgp gp train` on a bag: smoothed velocities, the chosen features, provenance kept;
+    an unknown feature is refused."""
+    from typer.testing import CliRunner
+
+    from festgp.cli import app
+    from festgp.gp import load_gp
+    from festgp.gp.io import read_metadata
+
+    out = tmp_path / "gp.npz"
+    args = ["gp", "train", "--bag", str(real_bag), "--out", str(out), "--steps", "5"]
+    res = CliRunner().invoke(app, [*args, "--inducing", "8"])
+    assert res.exit_code == 0, res.output
+    pred = load_gp(out)
+    assert pred.features.names == ("vx", "vy", "r", "delta", "a", "ddelta")
+    meta = read_metadata(out)
+    assert meta["reference"] == "smoothed" and meta["step_s"] == 0.02
+    bad = CliRunner().invoke(app, [*args, "--features", "vx,speed"])
+    assert bad.exit_code != 0 and "unknown GP features" in str(bad.exception)

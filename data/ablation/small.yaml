@@ -3,7 +3,8 @@
 recording: {tracks: [trackdrive-11], controller: mpc, cautions: [0.7, 0.85], laps: 2, plant: fest18_real,
             seed: 100}
 fit: {enabled: true, adam_steps: 60, lbfgs_steps: 0, horizon_s: 0.5}
-gp: {n_inducing: 50, steps: 200, step_s: 0.1, min_speed_mps: 4.0}
+gp: {n_inducing: 50, steps: 200, reference: smoothed, rate_hz: 50.0, step_s: 0.02, min_speed_mps: 4.0,
+     features: [vx, vy, r, delta, a, ddelta]}
 race:
   test_tracks: [festgp-trackdrive]
   plants: [fest18_real, fest18_real_patch]

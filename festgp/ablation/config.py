@@ -7,6 +7,8 @@ from pathlib import Path
 
 from festgp.ablation.jobs import RULES
 from festgp.errors import InputFileError
+from festgp.gp.features import SOURCES as GP_FEATURES
+from festgp.physics.sysid_data import REFERENCES as GP_REFERENCES
 from festgp.yamlconfig import load_config
 
 ABLATION_DIR = Path(__file__).resolve().parents[2] / "data" / "ablation"
@@ -43,10 +45,16 @@ class Fit:
 
 @dataclass(frozen=True)
 class GPTraining:
+    """GP residual training (festgp.gp.data.training_logs, pairs_from_logs): velocities from
+    ``reference`` on a ``rate_hz`` grid, one pair every ``step_s``, GP inputs ``features``."""
+
     n_inducing: int = 50
     steps: int = 300
-    step_s: float = 0.1
+    reference: str = "smoothed"
+    rate_hz: float = 50.0
+    step_s: float = 0.02
     min_speed_mps: float = 4.0
+    features: tuple[str, ...] = ("vx", "vy", "r", "delta", "a", "ddelta")
 
 
 @dataclass(frozen=True)
@@ -90,6 +98,9 @@ def validate(cfg: AblationConfig, path) -> None:
         "race.rmse_caution": 0 < cfg.race.rmse_caution <= 1.2,
         "race.laps": cfg.race.laps >= 2,
         "gp.n_inducing": cfg.gp.n_inducing >= 4,
+        "gp.reference": cfg.gp.reference in GP_REFERENCES,
+        "gp.features": set(cfg.gp.features) <= set(GP_FEATURES) and len(cfg.gp.features) > 0,
+        "gp.step_s": cfg.gp.rate_hz > 0 and cfg.gp.step_s * cfg.gp.rate_hz >= 1 - 1e-9,
         "rules": cfg.rules in RULES,
     }
     overlap = set(cfg.recording.tracks) & set(cfg.race.test_tracks)

@@ -119,21 +119,28 @@ def fit_physics(cfg: AblationConfig, bags, out: Path, progress) -> tuple[Path, d
 
 
 def train_residual_gp(cfg: AblationConfig, bags, car_file, out: Path, progress):
-    from festgp.gp import TrainConfig, save_gp, train_gp
-    from festgp.gp.data import pairs_from_logs
-    from festgp.logs import load_dataset
+    from festgp.gp import FeatureSet, TrainConfig, save_gp, train_gp
+    from festgp.gp.data import pairs_from_logs, training_logs
     from festgp.physics.params import load_car
-    from festgp.physics.sysid_data import from_dataset
 
     t0 = time.perf_counter()
+    g = cfg.gp
     params = load_car(car_file).params
-    logs = [from_dataset(load_dataset(b)) for b in bags]
-    pairs = pairs_from_logs(logs, params, step_s=cfg.gp.step_s, min_speed_mps=cfg.gp.min_speed_mps)
+    features = FeatureSet(names=tuple(g.features))
+    logs = training_logs(bags, g.reference, g.rate_hz)
+    pairs = pairs_from_logs(logs, params, features, step_s=g.step_s, min_speed_mps=g.min_speed_mps)
     res = train_gp(
         pairs.x,
         pairs.y,
-        config=TrainConfig(n_inducing=cfg.gp.n_inducing, steps=cfg.gp.steps),
-        provenance={"logs": [str(b) for b in bags], "physics": str(car_file)},
+        features=features,
+        config=TrainConfig(n_inducing=g.n_inducing, steps=g.steps),
+        provenance={
+            "logs": [str(b) for b in bags],
+            "physics": str(car_file),
+            "reference": g.reference,
+            "rate_hz": g.rate_hz,
+            "step_s": g.step_s,
+        },
     )
     folder = out / "gp"
     folder.mkdir(parents=True, exist_ok=True)

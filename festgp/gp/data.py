@@ -1,5 +1,15 @@
 """GP training pairs from logged runs (targets as :func:`festgp.gp.features.residual_targets`).
 
+:func:`training_logs` reads the bags. Its default is what measured best on the ablation's logs
+(``experiments/gp_targets.py``): velocities from the offline SLAM + IMU smoother
+(``reference="smoothed"``, :mod:`festgp.logs.smoother`) on a 50 Hz grid, a pair on every row
+(``step_s=0.02``), and the steering rate as a GP input. Raw SLAM (``reference="slam"``) gives
+pairs only where a 10 Hz sample arrived. The step matters more than the noise: a residual d
+held over a step dt of a mode relaxing with time constant tau (v_y: m v_x / (C_f + C_r), about
+40 ms at 12 m/s) leaves the one-step error (1 - exp(-dt / tau)) tau d, so the target sees the
+fraction (1 - exp(-dt / tau)) tau / dt of it: 0.34 at 0.1 s, 0.77 at 0.02 s. Shorter steps
+(0.01 s) measured worse again: the noise of the differenced states and steering grows as 1 / dt.
+
 Per log (:class:`festgp.physics.sysid_data.LogArrays`, what system identification reads too):
 
 * rows: the grid rows where a fresh SLAM sample (v_x, v_y) arrived (age below one grid period),
@@ -38,6 +48,16 @@ class TrainingPairs:
 
     def __len__(self) -> int:
         return len(self.x)
+
+
+def training_logs(bags: Sequence, reference: str = "smoothed", rate_hz: float = 50.0) -> list:
+    """:class:`~festgp.physics.sysid_data.LogArrays` of run bags for :func:`pairs_from_logs`:
+    each bag read at ``rate_hz`` (:func:`festgp.logs.load_dataset`), velocities from
+    ``reference`` (``"smoothed"``, ``"slam"`` or ``"ground_truth"``), measured steering."""
+    from festgp.logs import load_dataset
+    from festgp.physics.sysid_data import from_dataset
+
+    return [from_dataset(load_dataset(b, rate_hz), reference=reference) for b in bags]
 
 
 def _rows(log, step_s: float) -> np.ndarray:

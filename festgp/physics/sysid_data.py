@@ -9,6 +9,9 @@ fitted), the longitudinal acceleration input and a lap index per row. From a
 * ``reference="slam"`` (default, what the car has): v_x, v_y from ``/slam/odom`` and r from the
   IMU, with the age of each held sample, so a target is compared with the prediction at the time
   it was *measured* and a sample held over several grid rows counts once;
+  ``"smoothed"``: v_x, v_y from the offline SLAM + IMU smoother (:mod:`festgp.logs.smoother`,
+  at the IMU's rate, on every row) and r from the IMU, every row fresh (age 0): for learning,
+  where raw SLAM's noise would sit in both the targets and the inputs;
   ``"ground_truth"``: the simulator's true state (age 0).
 * ``steering="measured"`` (default): the rack potentiometer's bicycle angle (nominal Ackermann
   table), ramped linearly between grid samples; ``"command"``: the commanded angle, held.
@@ -35,7 +38,7 @@ from festgp.errors import FestgpError
 
 CHANNELS = ("vx", "vy", "r")
 """Velocity states fitted, with units m/s, m/s, rad/s."""
-REFERENCES = ("slam", "ground_truth")
+REFERENCES = ("slam", "smoothed", "ground_truth")
 STEERING_SOURCES = ("measured", "command")
 DROP_REASONS = ("nan", "gap", "lap_change", "slow")
 
@@ -126,6 +129,13 @@ def from_dataset(
         if ds.gt_state is None:
             raise SysidError(f"{ds.path}: no {T.GT_STATE} (a car log): use reference='slam'")
         v = np.column_stack([ds.gt("vx"), ds.gt("vy"), ds.gt("r")])
+        age = None
+    elif reference == "smoothed":
+        from festgp.logs.smoother import smooth_log
+
+        if ds.imu_r is None:
+            raise SysidError(f"{ds.path}: reference='smoothed' needs {T.IMU}")
+        v = np.column_stack([smooth_log(ds)[0], ds.imu_r])
         age = None
     else:
         if ds.slam_v is None or ds.imu_r is None:
