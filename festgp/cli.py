@@ -185,6 +185,9 @@ def fit(
     car: Path = CAR_OPTION,
     horizon_s: float = typer.Option(0.5, help="rollout window length (s)"),
     adam_steps: int = typer.Option(200, help="Adam steps (then L-BFGS)"),
+    reference: str = typer.Option(
+        "slam", help="velocities fitted: slam | smoothed (SLAM + IMU, offline) | ground_truth"
+    ),
 ) -> None:
     """Fit I_z, tyre stiffnesses and the steering offset/gain to logged laps (gradient descent)."""
     from rich.progress import Progress
@@ -198,6 +201,7 @@ def fit(
             [str(b) for b in bag],
             str(car or DEFAULT_CAR_FILE),
             horizon_s=horizon_s,
+            reference=reference,
             options=FitOptions(adam_steps=adam_steps),
             progress=lambda step, tr, va: bar.update(
                 task, completed=step, description=f"fit: train {tr:.4g} val {va:.4g}"
@@ -221,12 +225,12 @@ def gp_train(
     inducing: int = typer.Option(50, help="inducing points per output"),
     steps: int = typer.Option(300, help="optimiser steps"),
     reference: str = typer.Option(
-        "smoothed", help="velocities: smoothed (SLAM + IMU, offline) | slam | ground_truth"
+        "slam", help="velocities: slam | smoothed (SLAM + IMU, offline) | ground_truth"
     ),
-    rate: float = typer.Option(50.0, help="grid the logs are read on (Hz)"),
-    step: float = typer.Option(0.02, help="time between training pairs (s)"),
+    rate: float = typer.Option(20.0, help="grid the logs are read on (Hz)"),
+    step: float = typer.Option(0.1, help="time between training pairs (s)"),
     features: str = typer.Option(
-        "vx,vy,r,delta,a,ddelta", help="GP inputs, comma-separated (festgp.gp.features)"
+        "vx,vy,r,delta,a", help="GP inputs, comma-separated (also: ddelta)"
     ),
 ) -> None:
     """Train the GP residual of the v_y and r dynamics on logged laps."""

@@ -56,16 +56,35 @@ def test_rules_choose_what_the_caution_scales():
 
 def test_gp_training_settings_are_checked():
     """The GP's velocity source, features and pair step are validated with the config."""
-    cfg = tiny()
-    assert cfg.gp.reference == "smoothed" and "ddelta" in cfg.gp.features
+    from festgp.ablation.config import load_ablation_config
+
+    racing = load_ablation_config("racing").gp
+    assert racing.reference == "smoothed" and racing.step_s == 0.02 and "ddelta" in racing.features
+    cfg = replace(tiny(), gp=racing)
     bad = {
         "gp.reference": replace(cfg.gp, reference="wheel_speeds"),
         "gp.features": replace(cfg.gp, features=("vx", "speed")),
-        "gp.step_s": replace(cfg.gp, step_s=0.01),  # shorter than the 50 Hz grid
+        "gp.step_s": replace(cfg.gp, step_s=0.01),  # shorter than the 50 Hz grid (20 ms)
     }
     for name, gp in bad.items():
         with pytest.raises(AblationConfigError, match=name.replace(".", r"\.")):
             validate(replace(cfg, gp=gp), "tiny")
+
+
+def test_gp_controllers_also_race_at_the_physics_caution():
+    from festgp.ablation.pipeline import table_rows
+
+    cfg = tiny()
+    chosen = {"mpc": 0.74, "gp-mean-mpc": 0.8, "gp-mpc": 0.74}
+    rows = table_rows(cfg, chosen)
+    assert rows == {
+        "mpc": ("mpc", 0.74),
+        "gp-mean-mpc": ("gp-mean-mpc", 0.8),
+        "gp-mpc": ("gp-mpc", 0.74),
+        "gp-mean-mpc@0.74": ("gp-mean-mpc", 0.74),  # gp-mpc already races at 0.74
+    }
+    off = replace(cfg, race=replace(cfg.race, equal_caution=False))
+    assert list(table_rows(off, chosen)) == ["mpc", "gp-mean-mpc", "gp-mpc"]
 
 
 def test_the_racing_ablation_config_loads():

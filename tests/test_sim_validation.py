@@ -195,8 +195,8 @@ def test_smoothed_velocities_beat_raw_slam_on_a_plant_log(real_bag):
 
 
 def test_gp_train_cli_on_a_plant_log(real_bag, tmp_path):
-    """`festgp gp train` on a bag: smoothed velocities, the chosen features, provenance kept;
-    an unknown feature is refused."""
+    """`festgp gp train` on a bag: raw SLAM pairs by default; smoothed velocities, 20 ms pairs
+    and the steering rate on request, with the provenance kept; an unknown feature is refused."""
     from typer.testing import CliRunner
 
     from festgp.cli import app
@@ -207,8 +207,12 @@ def test_gp_train_cli_on_a_plant_log(real_bag, tmp_path):
     args = ["gp", "train", "--bag", str(real_bag), "--out", str(out), "--steps", "5"]
     res = CliRunner().invoke(app, [*args, "--inducing", "8"])
     assert res.exit_code == 0, res.output
-    pred = load_gp(out)
-    assert pred.features.names == ("vx", "vy", "r", "delta", "a", "ddelta")
+    assert load_gp(out).features.names == ("vx", "vy", "r", "delta", "a")
+    assert read_metadata(out)["reference"] == "slam" and read_metadata(out)["step_s"] == 0.1
+    smooth = ["--reference", "smoothed", "--rate", "50", "--step", "0.02"]
+    res = CliRunner().invoke(app, [*args, *smooth, "--features", "vx,vy,r,delta,a,ddelta"])
+    assert res.exit_code == 0, res.output
+    assert load_gp(out).features.names == ("vx", "vy", "r", "delta", "a", "ddelta")
     meta = read_metadata(out)
     assert meta["reference"] == "smoothed" and meta["step_s"] == 0.02
     bad = CliRunner().invoke(app, [*args, "--features", "vx,speed"])

@@ -4,9 +4,7 @@
 recording: {tracks: [trackdrive-11, trackdrive-12], controller: mpc, cautions: [0.7, 0.85], laps: 3,
             plant: fest18_real, seed: 100}
 fit: {enabled: true, adam_steps: 150, lbfgs_steps: 10, horizon_s: 0.5}
-# GP pairs on the smoothed velocities at 50 Hz, every row (festgp.gp.data; experiments/gp_targets.py)
-gp: {n_inducing: 50, steps: 300, reference: smoothed, rate_hz: 50.0, step_s: 0.02, min_speed_mps: 4.0,
-     features: [vx, vy, r, delta, a, ddelta]}
+gp: {n_inducing: 50, steps: 300, step_s: 0.1, min_speed_mps: 4.0}
 race:
   test_tracks: [festgp-trackdrive, trackdrive-21]
   plants: [fest18_real, fest18_real_patch, fest18_real_bias]

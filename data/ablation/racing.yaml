@@ -7,7 +7,9 @@ rules: default
 recording: {tracks: [trackdrive-11, trackdrive-12], controller: mpc, cautions: [0.55, 0.74], laps: 3,
             plant: fest18_real, seed: 100}
 fit: {enabled: true, adam_steps: 150, lbfgs_steps: 10, horizon_s: 0.5}
-# GP pairs on the smoothed velocities at 50 Hz, every row (festgp.gp.data; experiments/gp_targets.py)
+# GP pairs every 20 ms on the offline-smoothed velocities, steering rate an input (festgp.gp.data;
+# experiments/gp_targets.py): on these logs the 1 s RMSE of physics + GP is half the physics';
+# on the small centre-line ablation the same settings made it worse (see festgp.gp.data).
 gp: {n_inducing: 50, steps: 300, reference: smoothed, rate_hz: 50.0, step_s: 0.02, min_speed_mps: 4.0,
      features: [vx, vy, r, delta, a, ddelta]}
 race:

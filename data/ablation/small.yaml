@@ -3,8 +3,7 @@
 recording: {tracks: [trackdrive-11], controller: mpc, cautions: [0.7, 0.85], laps: 2, plant: fest18_real,
             seed: 100}
 fit: {enabled: true, adam_steps: 60, lbfgs_steps: 0, horizon_s: 0.5}
-gp: {n_inducing: 50, steps: 200, reference: smoothed, rate_hz: 50.0, step_s: 0.02, min_speed_mps: 4.0,
-     features: [vx, vy, r, delta, a, ddelta]}
+gp: {n_inducing: 50, steps: 200, step_s: 0.1, min_speed_mps: 4.0}
 race:
   test_tracks: [festgp-trackdrive]
   plants: [fest18_real, fest18_real_patch]
@@ -13,5 +12,6 @@ race:
   cautions: [0.8, 0.9]
   tune_plant: fest18_real
   rmse_caution: 0.85
+  equal_caution: false  # keeps make demo short
   laps: 2
 horizons_s: [0.5, 1.0, 2.0]

@@ -46,15 +46,17 @@ class Fit:
 @dataclass(frozen=True)
 class GPTraining:
     """GP residual training (festgp.gp.data.training_logs, pairs_from_logs): velocities from
-    ``reference`` on a ``rate_hz`` grid, one pair every ``step_s``, GP inputs ``features``."""
+    ``reference`` on a ``rate_hz`` grid, one pair every ``step_s``, GP inputs ``features``.
+    The defaults are raw SLAM pairs at its 10 Hz; ``racing.yaml`` uses smoothed 20 ms pairs
+    (see festgp.gp.data for what each measured)."""
 
     n_inducing: int = 50
     steps: int = 300
-    reference: str = "smoothed"
-    rate_hz: float = 50.0
-    step_s: float = 0.02
+    reference: str = "slam"
+    rate_hz: float = 20.0
+    step_s: float = 0.1
     min_speed_mps: float = 4.0
-    features: tuple[str, ...] = ("vx", "vy", "r", "delta", "a", "ddelta")
+    features: tuple[str, ...] = ("vx", "vy", "r", "delta", "a")
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,8 @@ class Race:
     tune_plant: str = "fest18_real"
     laps: int = 2
     rmse_caution: float = 0.85  # the physics MPC's caution on the logs the model RMSE is taken on
+    # also race each GP controller at the physics MPC's chosen caution (same target speed)
+    equal_caution: bool = True
 
 
 @dataclass(frozen=True)

@@ -245,11 +245,28 @@ def _rmse_dict(by_h: dict) -> dict:
     return {f"{h:g}": {k: float(v) for k, v in m.items()} for h, m in by_h.items()}
 
 
-def _table(cfg, chosen, races: dict, rmse: dict) -> dict:
+def table_rows(cfg, chosen: dict) -> dict[str, tuple[str, float]]:
+    """Table row name -> (controller, caution): every controller at its own chosen caution and,
+    with ``race.equal_caution``, each GP controller also at the physics MPC's (``"<ctrl>@<c>"``,
+    where the two differ: the model's effect at the same target speed)."""
+    rows = {c: (c, chosen[c]) for c in cfg.race.controllers}
+    base = chosen.get("mpc")
+    if cfg.race.equal_caution and base is not None:
+        for c in cfg.race.controllers:
+            if c != "mpc" and chosen[c] != base:
+                rows[f"{c}@{base:g}"] = (c, base)
+    return rows
+
+
+def _runs_of(races: dict, ctrl: str, caution: float) -> list:
+    return [r for k, r in races.items() if k.startswith(f"{ctrl}-c{caution:g}-")]
+
+
+def _table(cfg, rows: dict, races: dict, rmse: dict) -> dict:
     models = {"mpc": "fitted", "gp-mean-mpc": "fitted+gp", "gp-mpc": "fitted+gp"}
     out = {}
-    for ctrl in cfg.race.controllers:
-        runs = [r for k, r in races.items() if k.startswith(f"{ctrl}-c")]
+    for name, (ctrl, caution) in rows.items():
+        runs = _runs_of(races, ctrl, caution)
         vals = [r.value for r in runs if r.ok]
         ratios = [_flying_ratio(v) for v in vals]
         rm = {key: {} for key in RMSE_REFERENCES.values()}
@@ -259,8 +276,9 @@ def _table(cfg, chosen, races: dict, rmse: dict) -> dict:
                     rm[key][f"{metric}@{h}s"] = float(
                         np.mean([rmse[t][ref][models[ctrl]][h][metric] for t in rmse])
                     )
-        out[ctrl] = {
-            "caution": chosen[ctrl],
+        out[name] = {
+            "controller": ctrl,
+            "caution": caution,
             "runs": len(runs),
             "failed_runs": len(runs) - len(vals),
             "median_lap_ratio_to_qss": float(np.nanmedian(ratios)) if ratios else None,
@@ -305,10 +323,11 @@ def _plot(table: dict, races: dict, out: Path) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     ctrls = list(table)
     for i, c in enumerate(ctrls):
-        vals = [_flying_ratio(r.value) for k, r in races.items() if k.startswith(f"{c}-c") and r.ok]
+        runs = _runs_of(races, table[c]["controller"], table[c]["caution"])
+        vals = [_flying_ratio(r.value) for r in runs if r.ok]
         axes[0].scatter(np.full(len(vals), i) + np.linspace(-0.1, 0.1, len(vals)), vals, s=18)
         axes[0].plot([i - 0.25, i + 0.25], [table[c]["median_lap_ratio_to_qss"]] * 2, "k-")
-    axes[0].set_xticks(range(len(ctrls)), ctrls)
+    axes[0].set_xticks(range(len(ctrls)), ctrls, fontsize=8)
     axes[0].set_ylabel("flying lap time / QSS limit")
     axes[0].set_title("races on test tracks and plant variants (dots: runs, bar: median)")
     keys = list(next(iter(table.values()))["prediction_rmse"])
@@ -367,18 +386,19 @@ def run_ablation(
     chosen, tuning = tune(cfg, car, gp, out, address, workers, progress)
     _say(progress, f"chosen cautions: {chosen}")
     stage("race on test tracks")
-    pairs = [(c, chosen[c]) for c in cfg.race.controllers]
+    rows = table_rows(cfg, chosen)
+    pairs = list(dict.fromkeys(rows.values()))
     rc = cfg.race
     jobs = _race_jobs(cfg, rc.test_tracks, rc.plants, rc.seeds, pairs, car, gp, out / "race")
     races = _run(jobs, out / "race" / "results", address, workers, progress)
     stage("model RMSE on test logs")
     rmse = model_rmse(cfg, car, gp, out, progress)
-    table = _table(cfg, chosen, races, rmse)
+    table = _table(cfg, rows, races, rmse)
     md = _markdown(table, cfg.horizons_s)
     base = table.get("mpc", {}).get("median_lap_ratio_to_qss")
     comparison = {}
-    for c in ("gp-mean-mpc", "gp-mpc"):
-        if c in table and base:
+    for c in (name for name in table if name != "mpc"):
+        if base:
             comparison[c] = {
                 "lap_time_change_vs_mpc": table[c]["median_lap_ratio_to_qss"] / base - 1.0
             }

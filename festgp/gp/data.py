@@ -1,14 +1,20 @@
 """GP training pairs from logged runs (targets as :func:`festgp.gp.features.residual_targets`).
 
-:func:`training_logs` reads the bags. Its default is what measured best on the ablation's logs
-(``experiments/gp_targets.py``): velocities from the offline SLAM + IMU smoother
-(``reference="smoothed"``, :mod:`festgp.logs.smoother`) on a 50 Hz grid, a pair on every row
-(``step_s=0.02``), and the steering rate as a GP input. Raw SLAM (``reference="slam"``) gives
-pairs only where a 10 Hz sample arrived. The step matters more than the noise: a residual d
-held over a step dt of a mode relaxing with time constant tau (v_y: m v_x / (C_f + C_r), about
-40 ms at 12 m/s) leaves the one-step error (1 - exp(-dt / tau)) tau d, so the target sees the
-fraction (1 - exp(-dt / tau)) tau / dt of it: 0.34 at 0.1 s, 0.77 at 0.02 s. Shorter steps
-(0.01 s) measured worse again: the noise of the differenced states and steering grows as 1 / dt.
+:func:`training_logs` reads the bags: velocities from raw SLAM (``reference="slam"``, the
+default: pairs only where a 10 Hz sample arrived) or from the offline SLAM + IMU smoother
+(``"smoothed"``, :mod:`festgp.logs.smoother`: a pair possible on every grid row).
+
+What the pair step does (``experiments/gp_targets.py``, 1 s RMSE of fitted physics + GP against
+the fitted physics on unseen test logs). A residual d held over a step dt of a mode relaxing with
+time constant tau (v_y: m v_x / (C_f + C_r), about 40 ms at 12 m/s) leaves the one-step error
+(1 - exp(-dt / tau)) tau d, so the target sees the fraction (1 - exp(-dt / tau)) tau / dt of it:
+0.34 at 0.1 s, 0.77 at 0.02 s. On the racing ablation's logs (``data/ablation/racing.yaml``)
+smoothed pairs every 20 ms with the steering rate as an input halve the error (v_y -49 %,
+r -53 % against the true state; raw 10 Hz SLAM: -16 %, -5 %). On the logs of the end-to-end
+test's tiny centre-line ablation (``tests/test_ablation.py``: one training lap per caution) the
+same settings made it 1.6-2.5 times worse (with ground-truth velocities: 3 times), while raw
+10 Hz SLAM pairs cut it by 40-50 %. Short-step targets are therefore not the
+default; which to use should be chosen by multi-step validation on held-out laps.
 
 Per log (:class:`festgp.physics.sysid_data.LogArrays`, what system identification reads too):
 
@@ -50,7 +56,7 @@ class TrainingPairs:
         return len(self.x)
 
 
-def training_logs(bags: Sequence, reference: str = "smoothed", rate_hz: float = 50.0) -> list:
+def training_logs(bags: Sequence, reference: str = "slam", rate_hz: float = 20.0) -> list:
     """:class:`~festgp.physics.sysid_data.LogArrays` of run bags for :func:`pairs_from_logs`:
     each bag read at ``rate_hz`` (:func:`festgp.logs.load_dataset`), velocities from
     ``reference`` (``"smoothed"``, ``"slam"`` or ``"ground_truth"``), measured steering."""
