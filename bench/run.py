@@ -223,6 +223,60 @@ def bench_mpc(laps: int = 2) -> dict:
     return out
 
 
+GP_VARIANTS = {
+    # name: (velocity reference, grid Hz, pair step s, GP inputs): festgp.gp.data.training_logs
+    "raw SLAM 10 Hz, 5 inputs": ("slam", 20.0, 0.1, ("vx", "vy", "r", "delta", "a")),
+    "smoothed 20 ms, 6 inputs": ("smoothed", 50.0, 0.02, ("vx", "vy", "r", "delta", "a", "ddelta")),
+}
+
+
+def bench_gp_mpc(laps: int = 2) -> dict:
+    """GP-MPC (physics + GP mean, variance tightening, 50 inducing points per output) on FSG: per
+    step times. Its GP is trained here on a recorded run of the physics MPC on festgp-trackdrive
+    (fest18_real plant) against the nominal car, once per training setting of GP_VARIANTS (the
+    default's and data/ablation/racing.yaml's)."""
+    import tempfile
+
+    from festgp.gp import FeatureSet, TrainConfig, train_gp
+    from festgp.gp.data import pairs_from_logs, training_logs
+    from festgp.mpc.controller import MPCController
+    from festgp.mpc.study import drive, make_plant
+    from festgp.sim.session import qss_reference, simulate
+    from festgp.track import load_track
+
+    if not FSG_TRACK.exists():
+        return {"skipped": f"{FSG_TRACK} not found (../shared absent)"}
+    track = load_track(FSG_TRACK)
+    params = make_plant(track).car.params
+    qss = qss_reference(track, params)
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Path(tmp) / "rec"
+        simulate("festgp-trackdrive", "mpc", laps=2, out=rec, record=True, show_progress=False)
+        for name, (ref, hz, step, names) in GP_VARIANTS.items():
+            features = FeatureSet(names=names)
+            pairs = pairs_from_logs(training_logs([rec / "bag"], ref, hz), params, features,
+                                    step_s=step)  # fmt: skip
+            t0 = time.perf_counter()
+            gp = train_gp(pairs.x, pairs.y, features=features,
+                          config=TrainConfig(n_inducing=50, steps=300)).predictor  # fmt: skip
+            train_s = time.perf_counter() - t0
+            mpc = MPCController(params, gp=gp, uncertainty={"enabled": True})
+            s, _ = drive(track, mpc, make_plant(track), laps, qss)
+            out[name] = {
+                "pairs": len(pairs),
+                "train_s": train_s,
+                "lap_times_s": s["lap_times_s"],
+                "cones_hit": s["cones_hit"],
+                "track_limit_violations": s["track_limit_violations"],
+                "controller_step_ms": s["step_time_ms"],
+                "prepare_ms": s["prepare_time_ms"],
+                "cycle_ms": s["cycle_time_ms"],
+                "aborted": s["aborted"],
+            }
+    return out
+
+
 def _table(results: dict) -> str:
     lines = [f"{'benchmark':<60} {'median':>12} {'p99':>12}"]
     for m in results["model"]:
@@ -290,6 +344,18 @@ def _table(results: dict) -> str:
             lines.append(f"{'  ' + name + ' laps (s)':<60} {laps}")
     elif m:
         lines.append(f"MPC benchmark skipped: {m.get('skipped')}")
+    g = results.get("gp_mpc", {})
+    if "skipped" in g:
+        lines.append(f"GP-MPC benchmark skipped: {g['skipped']}")
+    for name, r in (g if "skipped" not in g else {}).items():
+        for label, v in (
+            (f"GP-MPC controller step, FSG ({name})", r["controller_step_ms"]),
+            ("  controller step + preparation (compute per period)", r["cycle_ms"]),
+        ):
+            lines.append(f"{label:<60} {v['median']:>9.2f} ms {v['p99']:>9.2f} ms")
+        laps = ", ".join(f"{t:.2f}" for t in r["lap_times_s"]) or str(r["aborted"])
+        label = f"  laps (s), cones {r['cones_hit']}, GP trained {r['train_s']:.1f} s"
+        lines.append(f"{label:<60} {laps}")
     return "\n".join(lines)
 
 
@@ -307,6 +373,7 @@ def main() -> None:
         "tyre_fit": bench_tyre_fit(),
         "simulation": bench_simulation(),
         "mpc": bench_mpc(),
+        "gp_mpc": bench_gp_mpc(),
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench.json").write_text(json.dumps(results, indent=2))
