@@ -60,7 +60,7 @@ solver:
   feedback: advanced-step
   advanced_step_tolerance: 1.0e-4          # row units (m, m/s, 1): a free row violated by more binds
   advanced_step_release_tolerance: 1.0e-4  # a working row's multiplier of the wrong sign: released
-  advanced_step_max_changes: 30
+  advanced_step_max_changes: 60   # 30 left 1.2 % of GP-MPC steps to the QP (their p99: make bench)
   # PIQP (interior point): 12-19 iterations on every QP of an FSG lap, active bounds or not;
   # OSQP needed up to its cap there (1000 ADMM iterations, 25 ms) in the launch and the corners.
   qp_solver: piqp

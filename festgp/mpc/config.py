@@ -136,7 +136,7 @@ class Solver:
     feedback: str = "qp"
     advanced_step_tolerance: float = 1e-4
     advanced_step_release_tolerance: float = 1e-4
-    advanced_step_max_changes: int = 30
+    advanced_step_max_changes: int = 60
     qp_solver: str = "piqp"
     piqp_max_iter: int = 40
     piqp_eps_abs: float = 1e-4
