@@ -48,7 +48,7 @@ def smoother_accuracy(bags) -> dict:
         ds = load_dataset(b, 50.0)
         v, _ = smooth_log(ds)
         ok = ds.valid & (ds.gt("vx") > 3.0)
-        fresh = ok & (np.asarray(ds.age[T.SLAM_ODOM]) < 1 / ds.rate_hz - 1e-9)
+        fresh = ok & ds.fresh(T.SLAM_ODOM)
         d20 = load_dataset(b, 20.0)
         v20 = smooth_dataset(d20).v
         ok20 = d20.valid & (d20.gt("vx") > 3.0)

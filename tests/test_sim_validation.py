@@ -184,7 +184,7 @@ def test_smoothed_velocities_beat_raw_slam_on_a_plant_log(real_bag):
     ds = load_dataset(real_bag, 50.0)
     v, std = smooth_log(ds)  # smoothed at 100 Hz from the bag, on the 50 Hz grid
     ok = ds.valid & (ds.gt("vx") > 3.0)
-    fresh = ok & (np.asarray(ds.age[T.SLAM_ODOM]) < 1 / ds.rate_hz - 1e-9)
+    fresh = ok & ds.fresh(T.SLAM_ODOM)
     for i, name in enumerate(("vx", "vy")):
         smooth = np.sqrt(np.mean((v[ok, i] - ds.gt(name)[ok]) ** 2))
         raw = np.sqrt(np.mean((ds.slam_v[fresh, i] - ds.gt(name)[fresh]) ** 2))

@@ -221,6 +221,11 @@ class LogDataset:
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
+    def fresh(self, topic: str) -> np.ndarray:
+        """(N,) bool: a new sample of ``topic`` arrived within the last grid period (its age is
+        below ``1 / rate_hz``), i.e. the row holds a measurement, not a repeat."""
+        return np.asarray(self.age[topic], float) < 1.0 / self.rate_hz - 1e-9
+
     def gt(self, name: str) -> np.ndarray:
         """One ground-truth column by field name."""
         if self.gt_state is None:

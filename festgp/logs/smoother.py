@@ -177,7 +177,7 @@ def smooth_dataset(ds, config: SmootherConfig | None = None) -> SmoothedVelocity
     if ds.slam_v is None or ds.imu_a is None or ds.imu_r is None:
         raise FestgpError(f"{ds.path}: smoothing needs {T.SLAM_ODOM} and {T.IMU}")
     age = np.asarray(ds.age[T.SLAM_ODOM], float)
-    fresh = age < 1.0 / ds.rate_hz - 1e-9
+    fresh = ds.fresh(T.SLAM_ODOM)
     return smooth_body_velocity(ds.t, ds.slam_v, fresh, ds.imu_a, ds.imu_r, age, config)
 
 
