@@ -223,22 +223,15 @@ def bench_mpc(laps: int = 2) -> dict:
     return out
 
 
-GP_VARIANTS = {
-    # name: (velocity reference, grid Hz, pair step s, GP inputs): festgp.gp.data.training_logs
-    "raw SLAM 10 Hz, 5 inputs": ("slam", 20.0, 0.1, ("vx", "vy", "r", "delta", "a")),
-    "smoothed 20 ms, 6 inputs": ("smoothed", 50.0, 0.02, ("vx", "vy", "r", "delta", "a", "ddelta")),
-}
-
-
 def bench_gp_mpc(laps: int = 2) -> dict:
     """GP-MPC (physics + GP mean, variance tightening, 50 inducing points per output) on FSG: per
     step times. Its GP is trained here on a recorded run of the physics MPC on festgp-trackdrive
-    (fest18_real plant) against the nominal car, once per training setting of GP_VARIANTS (the
-    default's and data/ablation/racing.yaml's)."""
+    (fest18_real plant) against the nominal car, once per training setting of
+    festgp.gp.data.TRAINING_PRESETS (the default's and data/ablation/racing.yaml's)."""
     import tempfile
 
     from festgp.gp import FeatureSet, TrainConfig, train_gp
-    from festgp.gp.data import pairs_from_logs, training_logs
+    from festgp.gp.data import TRAINING_PRESETS, pairs_from_logs, training_logs
     from festgp.mpc.controller import MPCController
     from festgp.mpc.study import drive, make_plant
     from festgp.sim.session import qss_reference, simulate
@@ -253,10 +246,10 @@ def bench_gp_mpc(laps: int = 2) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "rec"
         simulate("festgp-trackdrive", "mpc", laps=2, out=rec, record=True, show_progress=False)
-        for name, (ref, hz, step, names) in GP_VARIANTS.items():
-            features = FeatureSet(names=names)
-            pairs = pairs_from_logs(training_logs([rec / "bag"], ref, hz), params, features,
-                                    step_s=step)  # fmt: skip
+        for name, preset in TRAINING_PRESETS.items():
+            features = FeatureSet(names=preset.features)
+            logs = training_logs([rec / "bag"], preset.reference, preset.rate_hz)
+            pairs = pairs_from_logs(logs, params, features, step_s=preset.step_s)
             t0 = time.perf_counter()
             gp = train_gp(pairs.x, pairs.y, features=features,
                           config=TrainConfig(n_inducing=50, steps=300)).predictor  # fmt: skip

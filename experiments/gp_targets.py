@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from festgp.gp import FeatureSet, TrainConfig, train_gp
-from festgp.gp.data import pairs_from_logs, training_logs
+from festgp.gp.data import TRAINING_PRESETS, pairs_from_logs, training_logs
 from festgp.logs import load_dataset
 from festgp.logs import topics as T
 from festgp.logs.smoother import smooth_dataset, smooth_log
@@ -29,13 +29,14 @@ from festgp.physics.params import load_car
 from festgp.sim.validation import validate_bag
 
 BASE = ("vx", "vy", "r", "delta", "a")
+_SLAM, _SHORT = TRAINING_PRESETS["slam-10Hz"], TRAINING_PRESETS["smoothed-0.02s+ddelta"]
 VARIANTS = {
-    # name: (reference, grid Hz, pair step s, features)
-    "slam-10Hz": ("slam", 20.0, 0.1, BASE),  # the ablation's GP data before this study
+    # name: (reference, grid Hz, pair step s, features); the presets in use first
+    "slam-10Hz": (_SLAM.reference, _SLAM.rate_hz, _SLAM.step_s, _SLAM.features),
     "smoothed-0.1s": ("smoothed", 20.0, 0.1, BASE),
     "smoothed-0.05s": ("smoothed", 20.0, 0.05, BASE),
     "smoothed-0.02s": ("smoothed", 50.0, 0.02, BASE),
-    "smoothed-0.02s+ddelta": ("smoothed", 50.0, 0.02, (*BASE, "ddelta")),  # the new default
+    "smoothed-0.02s+ddelta": (_SHORT.reference, _SHORT.rate_hz, _SHORT.step_s, _SHORT.features),
     "truth-0.02s+ddelta": ("ground_truth", 50.0, 0.02, (*BASE, "ddelta")),  # simulator only
 }
 

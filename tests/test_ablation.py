@@ -123,3 +123,18 @@ def test_small_ablation_end_to_end(tmp_path):
         summary["training_pipeline_s"] > 0
         and summary["fit"]["val_loss"] <= summary["fit"]["val_loss_nominal"]
     )
+
+
+def test_gp_training_presets_are_the_configs_settings():
+    """festgp.gp.data.TRAINING_PRESETS (what make bench and experiments/gp_targets.py train
+    with) are the ablation's default and racing.yaml's GP settings."""
+    from festgp.ablation.config import GPTraining, load_ablation_config
+    from festgp.gp.data import TRAINING_PRESETS
+
+    def key(g):
+        return (g.reference, g.rate_hz, g.step_s, tuple(g.features))
+
+    assert key(GPTraining()) == key(TRAINING_PRESETS["slam-10Hz"])
+    assert key(load_ablation_config("default").gp) == key(TRAINING_PRESETS["slam-10Hz"])
+    racing = load_ablation_config("racing").gp
+    assert key(racing) == key(TRAINING_PRESETS["smoothed-0.02s+ddelta"])

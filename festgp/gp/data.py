@@ -56,6 +56,31 @@ class TrainingPairs:
         return len(self.x)
 
 
+@dataclass(frozen=True)
+class TrainingData:
+    """How GP training pairs are formed from run bags: the velocity ``reference`` and grid
+    ``rate_hz`` of :func:`training_logs`, the pair step ``step_s`` (s) of
+    :func:`pairs_from_logs` and the GP's input ``features`` (names of
+    :class:`~festgp.gp.features.FeatureSet`)."""
+
+    reference: str
+    rate_hz: float
+    step_s: float
+    features: tuple[str, ...]
+
+
+TRAINING_PRESETS = {
+    # raw 10 Hz SLAM pairs: the library's, the CLI's and data/ablation/default.yaml's default
+    "slam-10Hz": TrainingData("slam", 20.0, 0.1, DEFAULT_FEATURES.names),
+    # smoothed pairs every 20 ms, steering rate an input: data/ablation/racing.yaml
+    "smoothed-0.02s+ddelta": TrainingData(
+        "smoothed", 50.0, 0.02, (*DEFAULT_FEATURES.names, "ddelta")
+    ),
+}
+"""The two GP training settings in use (module docstring: when each is better); ``make bench``
+and ``experiments/gp_targets.py`` read them from here."""
+
+
 def training_logs(bags: Sequence, reference: str = "slam", rate_hz: float = 20.0) -> list:
     """:class:`~festgp.physics.sysid_data.LogArrays` of run bags for :func:`pairs_from_logs`:
     each bag read at ``rate_hz`` (:func:`festgp.logs.load_dataset`), velocities from

@@ -281,6 +281,25 @@ class DoubleTrackPlant:
         aux = (delta, omega, alpha, fz, mu, jnp.stack([dvx - vy * r, dvy + vx * r]))
         return body_dot, rack_dot, force_dot, aux
 
+    def steady_derivatives(self, v_x, v_y, r, rack_m, force_n):
+        """(dv_x, dv_y, dr) of the car held at (v_x m/s, v_y m/s, r rad/s) with a fixed rack
+        (m) and drivetrain force (N), its loads those of the steady accelerations
+        a_x = -v_y r, a_y = v_x r (body frame, m/s^2); zero at a steady-state cornering point
+        (:mod:`festgp.sim.limits`). Pure JAX, differentiable; no friction patches."""
+        body = jnp.stack([0.0, 0.0, 0.0, v_x, v_y, r])
+        accel = jnp.stack([-v_y * r, v_x * r])
+        p = self.car.params
+        drag = (
+            p.aero.drag_area_m2 * p.aero.dynamic_pressure(v_x) if self.config.effects.aero else 0.0
+        )
+        a_cmd = (force_n - drag) / p.chassis.mass_kg  # the command whose request is force_n
+        saved, self.patches = self.patches, PatchField(jnp.zeros((0, 4)))
+        try:
+            body_dot, _, _, _ = self._derivatives(body, rack_m, force_n, rack_m, a_cmd, accel)
+        finally:
+            self.patches = saved
+        return body_dot[IVX:]
+
     def _step(self, state: PlantState, command):
         a_cmd, rack_cmd = command
         h = self.dt_s

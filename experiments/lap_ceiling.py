@@ -1,0 +1,222 @@
+"""How fast can any controller lap the plant? Its steady-state grip, the QSS ceiling it sets on
+the controllers' path, and where an ablation's laps lose time against their own target.
+
+1. The plant's steady-state lateral limit a_y,max(v) (festgp.sim.limits: a zero of the plant's
+   own derivatives, continued in a_y to its fold), against the QSS friction circle the lap-time
+   ratios are measured with (mu at the static tyre loads, with downforce), and checked by a slow
+   ramp-steer run of the plant in the time domain.
+2. Per track, as ratios to the centre-line QSS lap (the ablation's denominator): the MPC's own
+   target-speed profile on its path (racing line, g-g ellipse, acceleration bounds, 24 m/s) at
+   each grip caution, and the ceiling: that profile at caution 1 with mu scaled by the plant's
+   grip fraction f(v).
+3. With ``--ablation DIR``: each controller's flying laps on the nominal plant (tuning and race
+   runs), beside its target at the same caution: the loss to the target is tracking, transients
+   and safety margins, the gap from the target to the ceiling is the caution.
+
+    python experiments/lap_ceiling.py --ablation out/ablation-racing --out out/lap_ceiling
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import re
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from festgp.ablation.jobs import controller_options
+from festgp.control.speed import SpeedTarget
+from festgp.physics.params import load_car
+from festgp.sim.limits import SteadyStateSolver, ceiling_profile, grip_fraction
+from festgp.sim.plant import DoubleTrackPlant
+from festgp.sim.session import load_plant_config, make_controller, qss_reference
+from festgp.track import load_track
+from festgp.track.qss import profile_lap_time
+
+RUN = re.compile(r"^(?P<ctrl>.+?)-c(?P<c>[0-9.]+)-(?P<track>.+)-(?P<plant>fest18_[a-z_]+)-s\d+$")
+
+
+def ramp_steer_check(plant, speed_mps: float, duration_s: float = 40.0) -> float:
+    """Largest quasi-steady lateral acceleration (m/s^2) of a slow open-loop steer ramp (0 to
+    0.45 rad over ``duration_s``) with a PI speed hold: over the 20 ms steps within 0.3 m/s of
+    the speed whose yaw and side-slip rates are small (|dr/dt| < 0.1 rad/s^2, |dv_y/dt| <
+    0.1 m/s^2), which leaves out the limit cycle the car falls into past the limit."""
+    plant.reset(speed_mps=speed_mps)
+    dt, integ, best = 0.02, 0.0, 0.0
+    n = int(duration_s / dt)
+    prev = np.asarray(plant.state.body)
+    for k in range(n):
+        err = speed_mps - float(plant.state.body[3])
+        integ += err * dt
+        out = plant.advance(4.0 * err + 4.0 * integ, 0.45 * k / n, dt)
+        body = np.asarray(out.body)[-1]
+        steady = abs(body[5] - prev[5]) < 0.1 * dt and abs(body[4] - prev[4]) < 0.1 * dt
+        if steady and abs(body[3] - speed_mps) < 0.3:
+            best = max(best, float(np.mean(np.asarray(out.accel)[:, 1])))
+        prev = body
+        if abs(body[4]) > 4.0:  # spun
+            break
+    return best
+
+
+def grip_table(plant, car_qss, speeds, ramp_speeds) -> dict:
+    solver = SteadyStateSolver(plant)
+    left = [solver.limit(v) for v in speeds]
+    right = [solver.limit(v, first_step_mps2=-1.0) for v in speeds]
+    frac = grip_fraction(left, car_qss)
+    rows = []
+    for i, v in enumerate(speeds):
+        rows.append(
+            {
+                "speed_mps": float(v),
+                "ay_max_left_mps2": left[i].lat_accel_mps2,
+                "ay_max_right_mps2": -right[i].lat_accel_mps2,
+                "qss_circle_mps2": car_qss.grip_n(v) / car_qss.mass_kg,
+                "fraction": float(frac[i]),
+                "vy_at_limit_mps": left[i].vy_mps,
+                "rack_at_limit_mm": 1e3 * left[i].rack_m,
+            }
+        )
+    ramps = {f"{v:g}": ramp_steer_check(plant, v) for v in ramp_speeds}
+    return {"rows": rows, "fraction": frac.tolist(), "ramp_steer_max_ay_mps2": ramps}
+
+
+def track_bounds(track_name, car_params, nominal_params, cautions, speeds, frac) -> dict:
+    track = load_track(track_name)
+    qss = qss_reference(track, nominal_params)
+    out = {"qss_s": qss, "target": {}}
+    for c in cautions:
+        ctrl = make_controller("mpc", car_params, **controller_options("mpc", c, None, "default"))
+        ctrl.reset(track)
+        out["target"][f"{c:g}"] = profile_lap_time(ctrl.track, ctrl.speed.v_ref) / qss
+    ctrl = make_controller("mpc", car_params, **controller_options("mpc", 1.0, None, "default"))
+    ctrl.reset(track)
+    v_ceiling, t_ceiling = ceiling_profile(
+        ctrl.track, ctrl.qss_car, speeds, frac, v_max_mps=ctrl.ocp.v_max_mps
+    )
+    out["ceiling"] = t_ceiling / qss
+    out["caution_1"] = profile_lap_time(ctrl.track, ctrl.speed.v_ref) / qss
+    out["_profiles"] = (ctrl.track.s, v_ceiling, ctrl)
+    return out
+
+
+def achieved(ablation: Path, plant: str) -> dict:
+    """{(controller, caution, track): [flying-lap ratios]} of the nominal-plant runs."""
+    res = defaultdict(list)
+    for stage in ("tune", "race"):
+        for f in sorted((ablation / stage).glob("*/summary.json")):
+            m = RUN.match(f.parent.name)
+            if not m or m["plant"] != plant:
+                continue
+            ratios = json.loads(f.read_text()).get("lap_time_ratio_to_qss") or []
+            if len(ratios) > 1:
+                key = (m["ctrl"], float(m["c"]), m["track"])
+                res[key].append(float(np.mean(ratios[1:])))
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--plant", default="fest18_real")
+    ap.add_argument(
+        "--tracks",
+        nargs="+",
+        default=["festgp-trackdrive", "trackdrive-21", "trackdrive-11", "trackdrive-12"],
+    )
+    ap.add_argument("--cautions", nargs="+", type=float, default=[0.74, 0.8, 0.86])
+    ap.add_argument("--ablation", type=Path, help="a finished ablation folder to compare with")
+    ap.add_argument("--out", type=Path, default=Path("out/lap_ceiling"))
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    config = load_plant_config(args.plant)
+    nominal = load_car(config.car_path())
+    plant = DoubleTrackPlant(config, nominal)
+    fitted = args.ablation / "fit" / "vehicle.yaml" if args.ablation else None
+    car_params = load_car(fitted).params if fitted and fitted.exists() else nominal.params
+    ctrl = make_controller("mpc", car_params, **controller_options("mpc", 1.0, None, "default"))
+    speeds = np.arange(6.0, 26.0, 2.0)
+    grip = grip_table(plant, ctrl.qss_car, speeds, ramp_speeds=[10.0, 15.0, 20.0])
+    print(f"plant {args.plant}: steady-state lateral limit vs the QSS friction circle")
+    print("| v m/s | a_y,max left | right | QSS circle | fraction | v_y at limit | rack mm |")
+    print("|---|---|---|---|---|---|---|")
+    for r in grip["rows"]:
+        print(
+            f"| {r['speed_mps']:.0f} | {r['ay_max_left_mps2']:.2f} | {r['ay_max_right_mps2']:.2f}"
+            f" | {r['qss_circle_mps2']:.2f} | {r['fraction']:.3f} | {r['vy_at_limit_mps']:.2f}"
+            f" | {r['rack_at_limit_mm']:.1f} |"
+        )
+    print("ramp-steer check (time domain, max a_y m/s^2):", grip["ramp_steer_max_ay_mps2"])
+
+    done = achieved(args.ablation, args.plant) if args.ablation else {}
+    bounds = {}
+    for name in args.tracks:
+        b = track_bounds(name, car_params, nominal.params, args.cautions, speeds, grip["fraction"])
+        bounds[name] = b
+        tgt = ", ".join(f"{c}: {r:.3f}" for c, r in b["target"].items())
+        print(
+            f"{name}: QSS {b['qss_s']:.2f} s; target at caution {tgt}; caution 1: "
+            f"{b['caution_1']:.3f}; ceiling {b['ceiling']:.3f}"
+        )
+        for (ctrl_name, c, track), ratios in sorted(done.items()):
+            if track != name:
+                continue
+            t = b["target"].get(f"{c:g}")
+            if t is None:
+                ctrl_c = make_controller(
+                    "mpc", car_params, **controller_options("mpc", c, None, "default")
+                )
+                ctrl_c.reset(load_track(name))
+                t = profile_lap_time(ctrl_c.track, ctrl_c.speed.v_ref) / b["qss_s"]
+                b["target"][f"{c:g}"] = t
+            mean = float(np.mean(ratios))
+            b.setdefault("achieved", {})[f"{ctrl_name}@{c:g}"] = mean
+            print(
+                f"    {ctrl_name:>12} @ {c:g}: {mean:.3f} ({len(ratios)} laps), "
+                f"{100 * (mean / t - 1):+.1f} % vs its target, "
+                f"{100 * (mean / b['ceiling'] - 1):+.1f} % vs the ceiling"
+            )
+    _plot(grip, bounds, args)
+    for b in bounds.values():
+        b.pop("_profiles")
+    (args.out / "lap_ceiling.json").write_text(
+        json.dumps({"plant": args.plant, "grip": grip, "tracks": bounds}, indent=2)
+    )
+    print(f"wrote {args.out / 'lap_ceiling.json'} and {args.out / 'lap_ceiling.png'}")
+
+
+def _plot(grip, bounds, args):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    rows = grip["rows"]
+    v = [r["speed_mps"] for r in rows]
+    ax[0].plot(v, [r["qss_circle_mps2"] for r in rows], "k--", label="QSS friction circle")
+    ax[0].plot(v, [r["ay_max_left_mps2"] for r in rows], "C0o-", label="plant steady state")
+    ramp = grip["ramp_steer_max_ay_mps2"]
+    ax[0].plot([float(k) for k in ramp], list(ramp.values()), "C3x", ms=9, label="ramp steer")
+    ax[0].set(xlabel="speed (m/s)", ylabel="max lateral acceleration (m/s²)")
+    ax[0].set_title(f"{args.plant}: steady-state grip")
+    ax[0].legend()
+    name = next(iter(bounds))
+    s, v_ceiling, ctrl = bounds[name]["_profiles"]
+    ax[1].plot(s, v_ceiling, "k-", label=f"ceiling ({bounds[name]['ceiling']:.3f} × QSS)")
+    for c in args.cautions:
+        car = dataclasses.replace(ctrl.qss_car, mu=ctrl.qss_car.mu * c)
+        prof = SpeedTarget.build(ctrl.track, car, caution=1.0, v_max_mps=ctrl.ocp.v_max_mps)
+        ax[1].plot(s, prof.v_ref, lw=1, label=f"MPC target at caution {c:g}")
+    ax[1].set(xlabel="arc length on the racing line (m)", ylabel="speed (m/s)", title=name)
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(args.out / "lap_ceiling.png", dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
