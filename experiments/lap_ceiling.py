@@ -19,7 +19,6 @@ the controllers' path, and where an ablation's laps lose time against their own 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import re
 from collections import defaultdict
@@ -27,14 +26,15 @@ from pathlib import Path
 
 import numpy as np
 
-from festgp.ablation.jobs import controller_options
+from festgp.ablation.bounds import SPEEDS_MPS, lap_bounds, mpc_config
 from festgp.control.speed import SpeedTarget
+from festgp.mpc.config import speed_limit_mps
+from festgp.mpc.reference import controller_path, target_car
 from festgp.physics.params import load_car
 from festgp.sim.limits import SteadyStateSolver, ceiling_profile, grip_fraction
 from festgp.sim.plant import DoubleTrackPlant
-from festgp.sim.session import load_plant_config, make_controller, qss_reference
+from festgp.sim.session import load_plant_config
 from festgp.track import load_track
-from festgp.track.qss import profile_lap_time
 
 RUN = re.compile(r"^(?P<ctrl>.+?)-c(?P<c>[0-9.]+)-(?P<track>.+)-(?P<plant>fest18_[a-z_]+)-s\d+$")
 
@@ -81,26 +81,12 @@ def grip_table(plant, car_qss, speeds, ramp_speeds) -> dict:
             }
         )
     ramps = {f"{v:g}": ramp_steer_check(plant, v) for v in ramp_speeds}
-    return {"rows": rows, "fraction": frac.tolist(), "ramp_steer_max_ay_mps2": ramps}
-
-
-def track_bounds(track_name, car_params, nominal_params, cautions, speeds, frac) -> dict:
-    track = load_track(track_name)
-    qss = qss_reference(track, nominal_params)
-    out = {"qss_s": qss, "target": {}}
-    for c in cautions:
-        ctrl = make_controller("mpc", car_params, **controller_options("mpc", c, None, "default"))
-        ctrl.reset(track)
-        out["target"][f"{c:g}"] = profile_lap_time(ctrl.track, ctrl.speed.v_ref) / qss
-    ctrl = make_controller("mpc", car_params, **controller_options("mpc", 1.0, None, "default"))
-    ctrl.reset(track)
-    v_ceiling, t_ceiling = ceiling_profile(
-        ctrl.track, ctrl.qss_car, speeds, frac, v_max_mps=ctrl.ocp.v_max_mps
-    )
-    out["ceiling"] = t_ceiling / qss
-    out["caution_1"] = profile_lap_time(ctrl.track, ctrl.speed.v_ref) / qss
-    out["_profiles"] = (ctrl.track.s, v_ceiling, ctrl)
-    return out
+    return {
+        "rows": rows,
+        "fraction": frac.tolist(),
+        "ramp_steer_max_ay_mps2": ramps,
+        "points": left,
+    }
 
 
 def achieved(ablation: Path, plant: str) -> dict:
@@ -136,10 +122,10 @@ def main(argv=None):
     nominal = load_car(config.car_path())
     plant = DoubleTrackPlant(config, nominal)
     fitted = args.ablation / "fit" / "vehicle.yaml" if args.ablation else None
-    car_params = load_car(fitted).params if fitted and fitted.exists() else nominal.params
-    ctrl = make_controller("mpc", car_params, **controller_options("mpc", 1.0, None, "default"))
-    speeds = np.arange(6.0, 26.0, 2.0)
-    grip = grip_table(plant, ctrl.qss_car, speeds, ramp_speeds=[10.0, 15.0, 20.0])
+    car_file = fitted if fitted and fitted.exists() else config.car_path()
+    car_params = load_car(car_file).params
+    car_full = target_car(car_params, mpc_config(1.0, "default"))
+    grip = grip_table(plant, car_full, SPEEDS_MPS, ramp_speeds=[10.0, 15.0, 20.0])
     print(f"plant {args.plant}: steady-state lateral limit vs the QSS friction circle")
     print("| v m/s | a_y,max left | right | QSS circle | fraction | v_y at limit | rack mm |")
     print("|---|---|---|---|---|---|---|")
@@ -152,43 +138,34 @@ def main(argv=None):
     print("ramp-steer check (time domain, max a_y m/s^2):", grip["ramp_steer_max_ay_mps2"])
 
     done = achieved(args.ablation, args.plant) if args.ablation else {}
-    bounds = {}
-    for name in args.tracks:
-        b = track_bounds(name, car_params, nominal.params, args.cautions, speeds, grip["fraction"])
-        bounds[name] = b
-        tgt = ", ".join(f"{c}: {r:.3f}" for c, r in b["target"].items())
+    rows = {f"{c:g}": c for c in sorted({*args.cautions, *(c for _, c, _ in done)})}
+    bounds = lap_bounds(args.tracks, args.plant, car_file, rows, "default", points=grip["points"])[
+        "tracks"
+    ]
+    for name, b in bounds.items():
+        tgt = ", ".join(f"{c}: {b['targets'][c]:.3f}" for c in map("{:g}".format, args.cautions))
         print(
-            f"{name}: QSS {b['qss_s']:.2f} s; target at caution {tgt}; caution 1: "
-            f"{b['caution_1']:.3f}; ceiling {b['ceiling']:.3f}"
+            f"{name}: QSS {b['qss_s']:.2f} s; target at caution {tgt}; "
+            f"ceiling {next(iter(b['ceiling'].values())):.3f}"
         )
         for (ctrl_name, c, track), ratios in sorted(done.items()):
             if track != name:
                 continue
-            t = b["target"].get(f"{c:g}")
-            if t is None:
-                ctrl_c = make_controller(
-                    "mpc", car_params, **controller_options("mpc", c, None, "default")
-                )
-                ctrl_c.reset(load_track(name))
-                t = profile_lap_time(ctrl_c.track, ctrl_c.speed.v_ref) / b["qss_s"]
-                b["target"][f"{c:g}"] = t
-            mean = float(np.mean(ratios))
+            t, mean = b["targets"][f"{c:g}"], float(np.mean(ratios))
             b.setdefault("achieved", {})[f"{ctrl_name}@{c:g}"] = mean
             print(
                 f"    {ctrl_name:>12} @ {c:g}: {mean:.3f} ({len(ratios)} laps), "
                 f"{100 * (mean / t - 1):+.1f} % vs its target, "
-                f"{100 * (mean / b['ceiling'] - 1):+.1f} % vs the ceiling"
+                f"{100 * (mean / b['ceiling'][f'{c:g}'] - 1):+.1f} % vs the ceiling"
             )
-    _plot(grip, bounds, args)
-    for b in bounds.values():
-        b.pop("_profiles")
+    _plot(grip, bounds, args, car_params)
     (args.out / "lap_ceiling.json").write_text(
-        json.dumps({"plant": args.plant, "grip": grip, "tracks": bounds}, indent=2)
+        json.dumps({"plant": args.plant, "grip": grip, "tracks": bounds}, indent=2, default=str)
     )
     print(f"wrote {args.out / 'lap_ceiling.json'} and {args.out / 'lap_ceiling.png'}")
 
 
-def _plot(grip, bounds, args):
+def _plot(grip, bounds, args, car_params):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -205,12 +182,21 @@ def _plot(grip, bounds, args):
     ax[0].set_title(f"{args.plant}: steady-state grip")
     ax[0].legend()
     name = next(iter(bounds))
-    s, v_ceiling, ctrl = bounds[name]["_profiles"]
-    ax[1].plot(s, v_ceiling, "k-", label=f"ceiling ({bounds[name]['ceiling']:.3f} × QSS)")
+    full = mpc_config(1.0, "default")
+    path, _ = controller_path(load_track(name), full)
+    car = target_car(car_params, full)
+    v_max = speed_limit_mps(full, car_params.limits.top_speed_mps)
+    v_ceiling, _ = ceiling_profile(path, car, SPEEDS_MPS, grip["fraction"], v_max_mps=v_max)
+    ax[1].plot(
+        path.s,
+        v_ceiling,
+        "k-",
+        label=f"ceiling ({next(iter(bounds[name]['ceiling'].values())):.3f} × QSS)",
+    )
     for c in args.cautions:
-        car = dataclasses.replace(ctrl.qss_car, mu=ctrl.qss_car.mu * c)
-        prof = SpeedTarget.build(ctrl.track, car, caution=1.0, v_max_mps=ctrl.ocp.v_max_mps)
-        ax[1].plot(s, prof.v_ref, lw=1, label=f"MPC target at caution {c:g}")
+        cfg = mpc_config(c, "default")
+        prof = SpeedTarget.build(path, target_car(car_params, cfg), v_max_mps=v_max, caution=1.0)
+        ax[1].plot(path.s, prof.v_ref, lw=1, label=f"MPC target at caution {c:g}")
     ax[1].set(xlabel="arc length on the racing line (m)", ylabel="speed (m/s)", title=name)
     ax[1].legend(fontsize=8)
     fig.tight_layout()

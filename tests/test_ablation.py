@@ -72,17 +72,22 @@ def test_gp_training_settings_are_checked():
 
 
 def test_gp_controllers_also_race_at_the_physics_caution():
-    from festgp.ablation.pipeline import table_rows
+    from festgp.ablation.pipeline import Setting, table_rows
 
     cfg = tiny()
     chosen = {"mpc": 0.74, "gp-mean-mpc": 0.8, "gp-mpc": 0.74}
     rows = table_rows(cfg, chosen)
     assert rows == {
-        "mpc": ("mpc", 0.74),
-        "gp-mean-mpc": ("gp-mean-mpc", 0.8),
-        "gp-mpc": ("gp-mpc", 0.74),
-        "gp-mean-mpc@0.74": ("gp-mean-mpc", 0.74),  # gp-mpc already races at 0.74
+        "mpc": ("mpc", (0.74, None)),
+        "gp-mean-mpc": ("gp-mean-mpc", (0.8, None)),
+        "gp-mpc": ("gp-mpc", (0.74, None)),
+        "gp-mean-mpc@0.74": ("gp-mean-mpc", (0.74, None)),  # gp-mpc already races at 0.74
     }
+    # with path margins a setting is (caution, margin): equal caution means the MPC's both
+    margined = {"mpc": Setting(0.74, 1.2), "gp-mean-mpc": Setting(0.74, 1.0),
+                "gp-mpc": Setting(0.74, 1.2)}  # fmt: skip
+    assert table_rows(cfg, margined)["gp-mean-mpc@0.74/1.2m"] == ("gp-mean-mpc", (0.74, 1.2))
+    assert "gp-mpc@0.74/1.2m" not in table_rows(cfg, margined)
     off = replace(cfg, race=replace(cfg.race, equal_caution=False))
     assert list(table_rows(off, chosen)) == ["mpc", "gp-mean-mpc", "gp-mpc"]
 
@@ -118,6 +123,14 @@ def test_small_ablation_end_to_end(tmp_path):
     )
     assert set(summary["comparison"]["gp-mpc"]) >= {"vy_rmse_change_1s", "vy_rmse_change_1s_truth"}
     assert (tmp_path / "table.md").read_text().count("|") > 20
+    # no controller beats the plant's quasi-steady ceiling, nor (beyond 1 %) its own target
+    bounds = summary["lap_bounds"]
+    track = bounds["tracks"]["festgp-trackdrive"]
+    for name, row in summary["table"].items():
+        lap = row["median_lap_ratio_to_qss"]
+        assert track["ceiling"][name] < track["targets"][name] <= 1.01 * lap, (name, track)
+        assert bounds["achieved"][name]["festgp-trackdrive"] == pytest.approx(lap)
+    assert "ceiling (the plant's steady-state grip" in (tmp_path / "table.md").read_text()
     assert (tmp_path / "ablation.png").stat().st_size > 10_000
     assert (
         summary["training_pipeline_s"] > 0

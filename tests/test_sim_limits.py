@@ -96,3 +96,28 @@ def test_ceiling_profile_rejects_bad_tables(track, params, speeds, fractions):
 def test_limit_rejects_bad_arguments(real_solver):
     with pytest.raises(ValueError):
         real_solver.limit(0.0)
+
+
+@pytest.mark.parametrize("rules", ["default", "centre"])
+def test_lap_bounds_order_ceiling_and_targets(rules):
+    """festgp.ablation.bounds: the ceiling (caution 1 on the plant's grip) is faster than any
+    caution's target, and a higher caution's target is faster; the table shows them."""
+    from festgp.ablation.bounds import lap_bounds, markdown
+    from festgp.sim.config import load_plant_config as plant_config
+
+    car_file = plant_config("fest18_real").car_path()
+    rows = {"a": 0.7, "b": 0.9}
+    if rules == "default":  # a tighter line: a faster ceiling and target at the same caution
+        rows["tight"] = (0.9, 0.9)
+    b = lap_bounds(["festgp-trackdrive"], "fest18_real", car_file, rows, rules)
+    t = b["tracks"]["festgp-trackdrive"]
+    assert t["ceiling"]["a"] == t["ceiling"]["b"]  # same path
+    assert 0.9 < t["ceiling"]["b"] < t["targets"]["b"] < t["targets"]["a"] < 1.6
+    if rules == "default":
+        assert (
+            t["ceiling"]["tight"] < t["ceiling"]["b"] and t["targets"]["tight"] < t["targets"]["b"]
+        )
+    assert 0.8 < min(b["grip_fraction"].values()) < max(b["grip_fraction"].values()) < 0.95
+    md = markdown(b, {"a": {"festgp-trackdrive": 1.3}})
+    assert f"| a | {t['ceiling']['a']:.3f} / {t['targets']['a']:.3f} / 1.300 |" in md
+    assert f"| b | {t['ceiling']['b']:.3f} / {t['targets']['b']:.3f} / - |" in md

@@ -2,6 +2,12 @@
 # the racing line, brakes on the g-g ellipse, keeps the speed limit row and the 24 m/s top speed;
 # the caution is the grip caution (default 0.74). The physics-only MPC estimates the steering
 # offset online; the GP controllers do not (the GP learns it). Otherwise as default.yaml.
+# Each controller's best safe setting is tuned over the grip caution and the path margin: a
+# margin m puts the racing line m inside the inner cones and m + 0.5 from the outer ones and
+# keeps the car's centre m from the cone lines (the MPC's own: 1.2, 1.7, 1.2). The margin is
+# worth more lap time than the caution (festgp.ablation.bounds: the plant's ceiling on the 1.2 m
+# line is 1.031 / 1.056 x QSS on the test tracks, on the 1.0 m line 0.990 / 1.019); 0.62 and
+# 0.86 are left out of the cautions (always slowest / never safe in the run without margins).
 #   festgp ablation --config racing --out out/ablation-racing --workers 2
 rules: default
 recording: {tracks: [trackdrive-11, trackdrive-12], controller: mpc, cautions: [0.55, 0.74], laps: 3,
@@ -17,7 +23,8 @@ race:
   plants: [fest18_real, fest18_real_patch, fest18_real_bias]
   seeds: [0, 1]
   controllers: [mpc, gp-mean-mpc, gp-mpc]
-  cautions: [0.62, 0.68, 0.74, 0.8, 0.86]
+  cautions: [0.68, 0.74, 0.8]
+  margins_m: [1.2, 1.0]
   tune_plant: fest18_real
   rmse_caution: 0.74
   laps: 2

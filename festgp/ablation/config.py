@@ -73,6 +73,10 @@ class Race:
     rmse_caution: float = 0.85  # the physics MPC's caution on the logs the model RMSE is taken on
     # also race each GP controller at the physics MPC's chosen caution (same target speed)
     equal_caution: bool = True
+    # path margins (m) tuned with the caution, rules "default" only: a margin m puts the racing
+    # line m inside a corner's inner cones and m + 0.5 from its outer ones and keeps the car's
+    # centre m from the cone lines (data/mpc/default.yaml: 1.2, 1.7, 1.2); empty: the MPC's own
+    margins_m: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -106,6 +110,8 @@ def validate(cfg: AblationConfig, path) -> None:
         "gp.features": set(cfg.gp.features) <= set(GP_FEATURES) and len(cfg.gp.features) > 0,
         "gp.step_s": cfg.gp.rate_hz > 0 and cfg.gp.step_s * cfg.gp.rate_hz >= 1 - 1e-9,
         "rules": cfg.rules in RULES,
+        "race.margins_m": all(0.7 <= m <= 3.0 for m in cfg.race.margins_m)
+        and (not cfg.race.margins_m or cfg.rules == "default"),
     }
     overlap = set(cfg.recording.tracks) & set(cfg.race.test_tracks)
     if overlap:

@@ -23,7 +23,13 @@ RULES = ("centre", "default")
 """Target-speed rules of the ablation's controllers (:func:`controller_options`)."""
 
 
-def controller_options(controller: str, caution: float, gp: str | None, rules="centre") -> dict:
+OUTSIDE_EXTRA_M = 0.5
+"""A path margin m (``margin_m``) puts the racing line m + this from a corner's outer cones."""
+
+
+def controller_options(
+    controller: str, caution: float, gp: str | None, rules="centre", margin_m: float | None = None
+) -> dict:
     """Options of festgp.sim.session.make_controller for one ablation controller.
 
     ``rules="centre"``: the caution scales the whole QSS profile (the road's grip as the model
@@ -32,11 +38,20 @@ def controller_options(controller: str, caution: float, gp: str | None, rules="c
     ``rules="default"``: the MPC's default rules (``data/mpc/default.yaml``: racing line, g-g
     ellipse, speed limit row, 24 m/s) with the caution as the grip caution; the physics MPC then
     estimates the steering offset online, a GP controller does not (the GP learns that error
-    with the rest of the residual: :class:`festgp.mpc.controller.MPCController`)."""
+    with the rest of the residual: :class:`festgp.mpc.controller.MPCController`).
+    ``margin_m`` (``"default"`` rules only): the racing line ``margin_m`` inside a corner's inner
+    cones and ``margin_m + OUTSIDE_EXTRA_M`` from its outer ones, and the track constraint's
+    margin ``margin_m``; None: the MPC config's."""
     if rules not in RULES:
         raise ValueError(f"unknown ablation rules {rules!r}; use one of {RULES}")
+    if margin_m is not None and rules != "default":
+        raise ValueError("a path margin needs the 'default' rules (a racing line)")
     if rules == "default":
         opts: dict = {"reference": {"grip_caution": float(caution)}}
+        if margin_m is not None:
+            opts["reference"]["racing_line_margin_m"] = float(margin_m)
+            opts["reference"]["racing_line_outside_margin_m"] = float(margin_m) + OUTSIDE_EXTRA_M
+            opts["constraints"] = {"track_margin_m": float(margin_m)}
     else:
         ref = {
             "speed_caution": float(caution),
@@ -67,6 +82,7 @@ def drive(
     out: str,
     record: bool = False,
     rules: str = "centre",
+    margin_m: float | None = None,
 ) -> dict:
     """One closed-loop run (festgp.sim.session.simulate); the summary's key figures."""
     from festgp.sim.session import simulate
@@ -78,7 +94,7 @@ def drive(
         plant_file=plant,
         out=Path(out),
         seed=seed,
-        controller_options=controller_options(controller, caution, gp, rules),
+        controller_options=controller_options(controller, caution, gp, rules, margin_m),
         record=record,
         show_progress=False,
         controller_car=car,

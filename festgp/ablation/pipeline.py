@@ -6,6 +6,7 @@
     out/tune/, out/race/       one summary JSON per run (festgp.sweep; ``resume`` skips done ones)
     out/model_rmse/            prediction RMSE of the fitted physics and physics + GP on test logs
     out/summary.json, table.md, ablation.png
+                               (with the lap-time bounds of festgp.ablation.bounds)
 
 Honesty rules: test tracks and plant variants are never used for training or tuning; each
 controller gets its best *safe* caution on the training tracks (fastest with no cone, no track-limit
@@ -18,6 +19,7 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,6 +28,32 @@ from festgp.ablation.jobs import drive
 from festgp.stats import percentiles
 
 JOB = "festgp.ablation.jobs:drive"
+
+
+class Setting(NamedTuple):
+    """A controller's tuning: grip (or speed) caution and path margin (m; None: the MPC's own,
+    festgp.ablation.jobs.controller_options)."""
+
+    caution: float
+    margin_m: float | None = None
+
+    @property
+    def label(self) -> str:
+        """``0.74`` or ``0.74/1m`` (caution / margin), as table rows and tuning keys show it."""
+        return (
+            f"{self.caution:g}" if self.margin_m is None else f"{self.caution:g}/{self.margin_m:g}m"
+        )
+
+    @property
+    def key(self) -> str:
+        """The part of a run's folder name: ``c0.74`` or ``c0.74-m1``."""
+        return f"c{self.caution:g}" + ("" if self.margin_m is None else f"-m{self.margin_m:g}")
+
+
+def settings(cfg) -> list[Setting]:
+    """The tuning grid: every caution with every margin of ``race.margins_m`` (or none)."""
+    margins = cfg.race.margins_m or (None,)
+    return [Setting(c, m) for c in cfg.race.cautions for m in margins]
 
 
 def _say(progress, msg: str) -> None:
@@ -150,19 +178,19 @@ def train_residual_gp(cfg: AblationConfig, bags, car_file, out: Path, progress):
     return Path(path), info
 
 
-def _race_jobs(cfg, tracks, plants, seeds, controllers_cautions, car, gp, folder: Path):
+def _race_jobs(cfg, tracks, plants, seeds, controllers_settings, car, gp, folder: Path):
     from festgp.sweep import Job
 
     jobs = []
     for track in tracks:
         for plant in plants:
             for seed in seeds:
-                for ctrl, caution in controllers_cautions:
-                    key = f"{ctrl}-c{caution:g}-{track}-{plant}-s{seed}"
+                for ctrl, setting in controllers_settings:
+                    key = f"{ctrl}-{setting.key}-{track}-{plant}-s{seed}"
                     kw = dict(
                         track=track,
                         controller=ctrl,
-                        caution=caution,
+                        caution=setting.caution,
                         laps=cfg.race.laps,
                         plant=plant,
                         seed=seed,
@@ -171,13 +199,16 @@ def _race_jobs(cfg, tracks, plants, seeds, controllers_cautions, car, gp, folder
                         out=str(folder / key),
                         rules=cfg.rules,
                     )
+                    if setting.margin_m is not None:  # absent otherwise: old results resume
+                        kw["margin_m"] = setting.margin_m
                     jobs.append(Job(key=key, fn=JOB, kwargs=kw))
     return jobs
 
 
 def tune(cfg, car, gp, out: Path, address, workers, progress) -> tuple[dict, dict]:
-    """Best safe caution per controller on the training tracks."""
-    pairs = [(c, k) for c in cfg.race.controllers for k in cfg.race.cautions]
+    """Best safe setting (caution, path margin) per controller on the training tracks."""
+    grid = settings(cfg)
+    pairs = [(c, k) for c in cfg.race.controllers for k in grid]
     jobs = _race_jobs(
         cfg, cfg.recording.tracks, (cfg.race.tune_plant,), (0,), pairs, car, gp, out / "tune"
     )
@@ -185,18 +216,24 @@ def tune(cfg, car, gp, out: Path, address, workers, progress) -> tuple[dict, dic
     chosen, table = {}, {}
     for ctrl in cfg.race.controllers:
         best = None
-        for caution in cfg.race.cautions:
-            runs = [res[j.key] for j in jobs if j.kwargs["controller"] == ctrl
-                    and j.kwargs["caution"] == caution]  # fmt: skip
+        for setting in grid:
+            prefix = f"{ctrl}-{setting.key}-"
+            runs = [res[j.key] for j in jobs if j.key.startswith(prefix)]
             ok = all(r.ok and _safe(r.value) for r in runs)
             ratios = [_flying_ratio(r.value) for r in runs if r.ok]
             ratios = [x for x in ratios if np.isfinite(x)]  # runs without a flying lap: none
             ratio = float(np.mean(ratios)) if ratios else float("nan")
-            table[f"{ctrl}@{caution:g}"] = {"safe": ok, "flying_ratio": ratio}
+            table[f"{ctrl}@{setting.label}"] = {"safe": ok, "flying_ratio": ratio}
             if ok and np.isfinite(ratio) and (best is None or ratio < best[1]):
-                best = (caution, ratio)
-        chosen[ctrl] = best[0] if best else min(cfg.race.cautions)
-        table[f"{ctrl}:chosen"] = {"caution": chosen[ctrl], "found_safe": best is not None}
+                best = (setting, ratio)
+        # none safe: the most cautious setting (lowest caution, widest margin)
+        fallback = min(grid, key=lambda g: (g.caution, -(g.margin_m or 0.0)))
+        chosen[ctrl] = best[0] if best else fallback
+        table[f"{ctrl}:chosen"] = {
+            "caution": chosen[ctrl].caution,
+            "margin_m": chosen[ctrl].margin_m,
+            "found_safe": best is not None,
+        }
     return chosen, table
 
 
@@ -245,28 +282,30 @@ def _rmse_dict(by_h: dict) -> dict:
     return {f"{h:g}": {k: float(v) for k, v in m.items()} for h, m in by_h.items()}
 
 
-def table_rows(cfg, chosen: dict) -> dict[str, tuple[str, float]]:
-    """Table row name -> (controller, caution): every controller at its own chosen caution and,
-    with ``race.equal_caution``, each GP controller also at the physics MPC's (``"<ctrl>@<c>"``,
-    where the two differ: the model's effect at the same target speed)."""
+def table_rows(cfg, chosen: dict) -> dict[str, tuple[str, Setting]]:
+    """Table row name -> (controller, setting): every controller at its own chosen setting and,
+    with ``race.equal_caution``, each GP controller also at the physics MPC's
+    (``"<ctrl>@<setting>"``, where the two differ: the model's effect at the same target speed
+    and path)."""
+    chosen = {c: s if isinstance(s, Setting) else Setting(s) for c, s in chosen.items()}
     rows = {c: (c, chosen[c]) for c in cfg.race.controllers}
     base = chosen.get("mpc")
     if cfg.race.equal_caution and base is not None:
         for c in cfg.race.controllers:
             if c != "mpc" and chosen[c] != base:
-                rows[f"{c}@{base:g}"] = (c, base)
+                rows[f"{c}@{base.label}"] = (c, base)
     return rows
 
 
-def _runs_of(races: dict, ctrl: str, caution: float) -> list:
-    return [r for k, r in races.items() if k.startswith(f"{ctrl}-c{caution:g}-")]
+def _runs_of(races: dict, ctrl: str, setting: Setting) -> list:
+    return [r for k, r in races.items() if k.startswith(f"{ctrl}-{setting.key}-")]
 
 
 def _table(cfg, rows: dict, races: dict, rmse: dict) -> dict:
     models = {"mpc": "fitted", "gp-mean-mpc": "fitted+gp", "gp-mpc": "fitted+gp"}
     out = {}
-    for name, (ctrl, caution) in rows.items():
-        runs = _runs_of(races, ctrl, caution)
+    for name, (ctrl, setting) in rows.items():
+        runs = _runs_of(races, ctrl, setting)
         vals = [r.value for r in runs if r.ok]
         ratios = [_flying_ratio(v) for v in vals]
         rm = {key: {} for key in RMSE_REFERENCES.values()}
@@ -278,7 +317,9 @@ def _table(cfg, rows: dict, races: dict, rmse: dict) -> dict:
                     )
         out[name] = {
             "controller": ctrl,
-            "caution": caution,
+            "caution": setting.caution,
+            "margin_m": setting.margin_m,
+            "setting": setting.label,
             "runs": len(runs),
             "failed_runs": len(runs) - len(vals),
             "median_lap_ratio_to_qss": float(np.nanmedian(ratios)) if ratios else None,
@@ -294,6 +335,25 @@ def _table(cfg, rows: dict, races: dict, rmse: dict) -> dict:
     return out
 
 
+def lap_time_bounds(cfg, car, rows: dict, races: dict) -> dict:
+    """festgp.ablation.bounds.lap_bounds of the test tracks on the tuning plant, with each row's
+    median flying lap per track there (``achieved``)."""
+    from festgp.ablation.bounds import lap_bounds
+
+    plant = cfg.race.tune_plant
+    tunings = {name: tuple(setting) for name, (_, setting) in rows.items()}
+    bounds = lap_bounds(cfg.race.test_tracks, plant, car, tunings, cfg.rules)
+    achieved = {}
+    for name, (ctrl, setting) in rows.items():
+        for track in cfg.race.test_tracks:
+            prefix = f"{ctrl}-{setting.key}-{track}-{plant}-s"
+            runs = [r for k, r in races.items() if k.startswith(prefix) and r.ok]
+            vals = [v for v in (_flying_ratio(r.value) for r in runs) if np.isfinite(v)]
+            achieved.setdefault(name, {})[track] = float(np.median(vals)) if vals else None
+    bounds["achieved"] = achieved
+    return bounds
+
+
 def _markdown(table: dict, horizons) -> str:
     h1 = "1" if 1.0 in horizons else f"{horizons[0]:g}"
     lines = [
@@ -305,7 +365,7 @@ def _markdown(table: dict, horizons) -> str:
     for c, r in table.items():
         rm, rt = r["prediction_rmse"], r["prediction_rmse_truth"]
         lines.append(
-            f"| {c} | {r['caution']:g} | {r['median_lap_ratio_to_qss']:.3f} | {r['cones']} | "
+            f"| {c} | {r['setting']} | {r['median_lap_ratio_to_qss']:.3f} | {r['cones']} | "
             f"{r['violations']} | {r['aborted']} | {r['max_abs_lateral_error_m']:.2f} | "
             f"{r['step_p99_ms']:.1f} | {rm[f'vy_rmse_mps@{h1}s']:.3f} | "
             f"{rm[f'r_rmse_radps@{h1}s']:.3f} | {rt[f'vy_rmse_mps@{h1}s']:.3f} | "
@@ -323,7 +383,9 @@ def _plot(table: dict, races: dict, out: Path) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     ctrls = list(table)
     for i, c in enumerate(ctrls):
-        runs = _runs_of(races, table[c]["controller"], table[c]["caution"])
+        runs = _runs_of(
+            races, table[c]["controller"], Setting(table[c]["caution"], table[c]["margin_m"])
+        )
         vals = [_flying_ratio(r.value) for r in runs if r.ok]
         axes[0].scatter(np.full(len(vals), i) + np.linspace(-0.1, 0.1, len(vals)), vals, s=18)
         axes[0].plot([i - 0.25, i + 0.25], [table[c]["median_lap_ratio_to_qss"]] * 2, "k-")
@@ -384,7 +446,7 @@ def run_ablation(
     training_s = time.perf_counter() - times["fit physics"]
     stage("tune cautions on training tracks")
     chosen, tuning = tune(cfg, car, gp, out, address, workers, progress)
-    _say(progress, f"chosen cautions: {chosen}")
+    _say(progress, "chosen: " + ", ".join(f"{c} {g.label}" for c, g in chosen.items()))
     stage("race on test tracks")
     rows = table_rows(cfg, chosen)
     pairs = list(dict.fromkeys(rows.values()))
@@ -395,6 +457,14 @@ def run_ablation(
     rmse = model_rmse(cfg, car, gp, out, progress)
     table = _table(cfg, rows, races, rmse)
     md = _markdown(table, cfg.horizons_s)
+    stage("lap-time bounds")
+    try:
+        from festgp.ablation.bounds import markdown
+
+        bounds = lap_time_bounds(cfg, car, rows, races)
+        md += "\n\n" + markdown(bounds, bounds["achieved"])
+    except Exception as exc:  # the bounds are context: their failure must not lose the table
+        bounds = {"error": f"{type(exc).__name__}: {exc}"}
     base = table.get("mpc", {}).get("median_lap_ratio_to_qss")
     comparison = {}
     for c in (name for name in table if name != "mpc"):
@@ -414,7 +484,9 @@ def run_ablation(
         "rules": cfg.rules,  # what the cautions scale (festgp.ablation.jobs.controller_options)
         "table": table,
         "comparison": comparison,
-        "chosen_caution": chosen,
+        "lap_bounds": bounds,
+        "chosen_caution": {c: g.caution for c, g in chosen.items()},
+        "chosen_margin_m": {c: g.margin_m for c, g in chosen.items()},
         "tuning": tuning,
         "model_rmse": rmse,
         "fit": fit_info,

@@ -243,6 +243,11 @@ class Calibration:
     max_offset_deg: float = 2.0
 
 
+def speed_limit_mps(config: MPCConfig, top_speed_mps: float) -> float:
+    """The MPC's speed bound (m/s): ``constraints.speed_max_mps``, or the car's top speed."""
+    return config.constraints.speed_max_mps or float(top_speed_mps)
+
+
 @dataclass(frozen=True)
 class MPCConfig:
     """One MPC set-up; ``model`` is ``dynamic`` (Pacejka) or ``linear`` (thesis 5.2.2)."""

@@ -23,15 +23,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 from collections import Counter
 
 import numpy as np
 
 from festgp.control.base import Command, StateEstimate
 from festgp.control.baselines import lookahead_point, pure_pursuit_curvature, to_car_frame
-from festgp.control.speed import SpeedTarget, qss_car_from_params
-from festgp.errors import TrackFileError
+from festgp.control.speed import SpeedTarget
 from festgp.mpc.calibration import SteeringCalibration
 from festgp.mpc.config import MPCConfig, load_mpc_config
 from festgp.mpc.delay import CommandBuffer, DelayPredictor
@@ -57,14 +55,13 @@ from festgp.mpc.problem import (
     PMARGIN,
     PV,
 )
-from festgp.mpc.reference import known_path_end, stage_parameters
+from festgp.mpc.reference import controller_path, known_path_end, stage_parameters, target_car
 from festgp.mpc.rti import RTIResult, RTISolver
 from festgp.mpc.uncertainty import make_propagator, road_mu_g, tightening
 from festgp.physics.ops import NUMPY
 from festgp.physics.params import VehicleParams
 from festgp.stats import percentiles
 from festgp.track.geometry import Track
-from festgp.track.raceline import racing_line
 
 TWO_PI = 2.0 * math.pi
 
@@ -126,18 +123,7 @@ class MPCController:
         self.calibration = SteeringCalibration(params, cfg.calibration, cfg.delay.steering_delay_s)
         self._sent = 0.0  # the steering angle last sent (rad), as the estimate reports it
         self.buffer = CommandBuffer()
-        # The target speed asks for no more than the inputs can give: the QSS profile brakes and
-        # drives within the acceleration bounds (on grip alone it braked and drove far harder
-        # than the bounds allow on FSG, and the MPC came into the corners too fast).
-        c = cfg.constraints
-        car = qss_car_from_params(
-            params,
-            max_brake_decel_mps2=-c.accel_min_mps2,
-            max_drive_accel_mps2=c.accel_max_mps2,
-        )
-        self.qss_car = dataclasses.replace(
-            car, mu=car.mu * cfg.reference.grip_caution, gg_ellipse=cfg.reference.gg_ellipse
-        )
+        self.qss_car = target_car(params, cfg)  # festgp.mpc.reference
         self.track: Track | None = None
         self.path_note: str | None = None  # which path reset() gave the MPC, and why
         self.grip = None  # festgp.mpc.grip.GripMap, set by the online adapter
@@ -171,17 +157,7 @@ class MPCController:
         """Use ``track`` (its whole centre line, or only what is seen when mapping). With
         ``reference.path: racing-line`` on a known track, the MPC follows that track's
         minimum-curvature line instead (``self.track`` is then the track re-centred on it)."""
-        ref = self.config.reference
-        self.path_note = "centre line"
-        if ref.path == "racing-line" and not self.config.mapping.enabled:
-            try:
-                track = racing_line(
-                    track, ref.racing_line_margin_m, ref.racing_line_outside_margin_m
-                )
-                self.path_note = "racing line"
-            except (ValueError, RuntimeError, TrackFileError) as exc:
-                self.path_note = f"centre line (no racing line: {exc})"
-                warnings.warn(f"MPC follows the {self.path_note}", stacklevel=2)
+        track, self.path_note = controller_path(track, self.config)
         self.track = track
         self.grip = None
         self.calibration.reset()  # every run starts from the configured calibration

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from festgp.mpc.config import MPCConfig
+from festgp.mpc.config import MPCConfig, speed_limit_mps
 from festgp.mpc.learned import augmented, vehicle_of
 from festgp.physics.dynamic import axle_loads, dynamic_bicycle, slip_angles
 from festgp.physics.integrators import discretize
@@ -97,7 +97,7 @@ class OCP:
         hz, c = config.horizon, config.constraints
         lim = vehicle_of(params).limits
         model = augmented(MODELS[config.model])
-        v_max = c.speed_max_mps or float(lim.top_speed_mps)
+        v_max = speed_limit_mps(config, lim.top_speed_mps)
         w_lower = np.array([c.accel_min_mps2, -lim.max_steer_rate_radps, 0.0, 0.0, 0.0, 0.0, 0.0])
         w_upper = np.array([c.accel_max_mps2, lim.max_steer_rate_radps, 1.5 * v_max] + [INF] * 4)
         h_lower = np.array([0.0, -INF, 0.0] + [-INF] * 6)

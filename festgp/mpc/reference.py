@@ -1,4 +1,6 @@
-"""Stage parameters p_1..p_N from a track (known track) or its first metres (mapping lap).
+"""Stage parameters p_1..p_N from a track (known track) or its first metres (mapping lap), and
+the path and target-speed car the MPC's reference is built from (:func:`controller_path`,
+:func:`target_car`: the controller and festgp.ablation.bounds share them).
 
 The path is sampled at the progress guesses s_bar_k of the shifted previous plan (thesis 5.2.4:
 the MPC gets path points for its horizon). Past the end of what is known (an open track's end, or
@@ -9,8 +11,13 @@ stop constraint where the known path ends. Positions and arc lengths are relativ
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
+
 import numpy as np
 
+from festgp.control.speed import qss_car_from_params
+from festgp.errors import TrackFileError
 from festgp.mpc.problem import (
     NP,
     PFRIC,
@@ -27,9 +34,42 @@ from festgp.mpc.problem import (
     PY,
 )
 from festgp.track.geometry import Track
+from festgp.track.qss import QSSCar
+from festgp.track.raceline import racing_line
 
 UNLIMITED_M = 1.0e4
 """s_end - s of a path that does not end within reach (a known closed track)."""
+
+
+def controller_path(track: Track, config) -> tuple[Track, str]:
+    """The path an MPC with ``config`` (:class:`festgp.mpc.config.MPCConfig`) follows on a known
+    ``track`` and a note saying which: with ``reference.path: racing-line`` (and no mapping lap)
+    the minimum-curvature line at the configured margins, else (or where no line can be shaped,
+    with a warning) the centre line."""
+    ref = config.reference
+    if ref.path != "racing-line" or config.mapping.enabled:
+        return track, "centre line"
+    try:
+        line = racing_line(track, ref.racing_line_margin_m, ref.racing_line_outside_margin_m)
+    except (ValueError, RuntimeError, TrackFileError) as exc:
+        note = f"centre line (no racing line: {exc})"
+        warnings.warn(f"MPC follows the {note}", stacklevel=3)
+        return track, note
+    return line, "racing line"
+
+
+def target_car(params, config) -> QSSCar:
+    """The QSS car of the MPC's target speed: ``params``' grip times ``reference.grip_caution``,
+    braking and driving within ``constraints.accel_min_mps2`` / ``accel_max_mps2`` (on grip alone
+    the profile braked and drove far harder than the bounds allow on FSG, and the MPC came into
+    the corners too fast), on the configured g-g ellipse."""
+    c = config.constraints
+    car = qss_car_from_params(
+        params, max_brake_decel_mps2=-c.accel_min_mps2, max_drive_accel_mps2=c.accel_max_mps2
+    )
+    return dataclasses.replace(
+        car, mu=car.mu * config.reference.grip_caution, gg_ellipse=config.reference.gg_ellipse
+    )
 
 
 def known_path_end(track: Track, s_car: float, mapping_horizon_m: float | None) -> float:
