@@ -4,9 +4,10 @@
 # offset online; the GP controllers do not (the GP learns it). Otherwise as default.yaml.
 # Each controller's best safe setting is tuned over the grip caution and the path margin: a
 # margin m puts the racing line m inside the inner cones and m + 0.5 from the outer ones and
-# keeps the car's centre m from the cone lines (the MPC's own: 1.2, 1.7, 1.2). The margin is
-# worth more lap time than the caution (festgp.ablation.bounds: the plant's ceiling on the 1.2 m
-# line is 1.031 / 1.056 x QSS on the test tracks, on the 1.0 m line 0.990 / 1.019); 0.62 and
+# keeps the car's centre m from the cone lines (the MPC's own: 1.2, 1.7, 1.2). 1.2 -> 1.0 m is
+# worth as much lap time as caution 0.74 -> 0.80 (festgp.ablation.bounds, test tracks: target
+# 1.122 -> 1.076 and 1.122 -> 1.085 x QSS on festgp-trackdrive; the plant's ceiling on the 1.2 m
+# line is 1.031 / 1.056, on the 1.0 m line 0.990 / 1.019); 0.62 and
 # 0.86 are left out of the cautions (always slowest / never safe in the run without margins).
 #   festgp ablation --config racing --out out/ablation-racing --workers 2
 rules: default

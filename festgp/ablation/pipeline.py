@@ -9,8 +9,9 @@
                                (with the lap-time bounds of festgp.ablation.bounds)
 
 Honesty rules: test tracks and plant variants are never used for training or tuning; each
-controller gets its best *safe* caution on the training tracks (fastest with no cone, no track-limit
-violation and not aborted, on every training track), then races the test set at it.
+controller gets its best *safe* setting on the training tracks: grip caution and, with
+``race.margins_m``, path margin (fastest with no cone, no track-limit violation and not aborted,
+on every training track), then races the test set at it.
 """
 
 from __future__ import annotations
@@ -357,7 +358,7 @@ def lap_time_bounds(cfg, car, rows: dict, races: dict) -> dict:
 def _markdown(table: dict, horizons) -> str:
     h1 = "1" if 1.0 in horizons else f"{horizons[0]:g}"
     lines = [
-        f"| controller | caution | median lap / QSS | cones | violations | aborted | max abs e m "
+        f"| controller | setting | median lap / QSS | cones | violations | aborted | max abs e m "
         f"| step p99 ms | v_y RMSE {h1} s | r RMSE {h1} s | v_y RMSE {h1} s vs truth "
         f"| r RMSE {h1} s vs truth |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
