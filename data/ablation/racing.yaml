@@ -25,7 +25,7 @@ race:
   seeds: [0, 1]
   controllers: [mpc, gp-mean-mpc, gp-mpc]
   cautions: [0.68, 0.74, 0.8]
-  margins_m: [1.2, 1.0]
+  margins_m: [1.2, 1.0, 0.8]
   tune_plant: fest18_real
   rmse_caution: 0.74
   laps: 2
