@@ -36,7 +36,16 @@ from festgp.sim.plant import DoubleTrackPlant
 from festgp.sim.session import load_plant_config
 from festgp.track import load_track
 
-RUN = re.compile(r"^(?P<ctrl>.+?)-c(?P<c>[0-9.]+)-(?P<track>.+)-(?P<plant>fest18_[a-z_]+)-s\d+$")
+RUN = re.compile(
+    r"^(?P<ctrl>.+?)-c(?P<c>[0-9.]+)(?:-m(?P<m>[0-9.]+))?-(?P<track>.+)-(?P<plant>fest18_[a-z_]+)-s\d+$"
+)
+"""An ablation run's folder name: controller, caution, path margin (absent: the MPC's own), track,
+plant, seed (festgp.ablation.pipeline.Setting.key)."""
+
+
+def row_name(caution: float, margin_m: float | None) -> str:
+    """A bounds row: the caution, with the path margin where one was set ("0.74/1m")."""
+    return f"{caution:g}" if margin_m is None else f"{caution:g}/{margin_m:g}m"
 
 
 def ramp_steer_check(plant, speed_mps: float, duration_s: float = 40.0) -> float:
@@ -90,7 +99,8 @@ def grip_table(plant, car_qss, speeds, ramp_speeds) -> dict:
 
 
 def achieved(ablation: Path, plant: str) -> dict:
-    """{(controller, caution, track): [flying-lap ratios]} of the nominal-plant runs."""
+    """{(controller, caution, margin m or None, track): [flying-lap ratios]} of the nominal-plant
+    runs."""
     res = defaultdict(list)
     for stage in ("tune", "race"):
         for f in sorted((ablation / stage).glob("*/summary.json")):
@@ -99,7 +109,8 @@ def achieved(ablation: Path, plant: str) -> dict:
                 continue
             ratios = json.loads(f.read_text()).get("lap_time_ratio_to_qss") or []
             if len(ratios) > 1:
-                key = (m["ctrl"], float(m["c"]), m["track"])
+                margin = float(m["m"]) if m["m"] else None
+                key = (m["ctrl"], float(m["c"]), margin, m["track"])
                 res[key].append(float(np.mean(ratios[1:])))
     return res
 
@@ -138,7 +149,8 @@ def main(argv=None):
     print("ramp-steer check (time domain, max a_y m/s^2):", grip["ramp_steer_max_ay_mps2"])
 
     done = achieved(args.ablation, args.plant) if args.ablation else {}
-    rows = {f"{c:g}": c for c in sorted({*args.cautions, *(c for _, c, _ in done)})}
+    rows = {row_name(c, None): c for c in args.cautions}
+    rows.update({row_name(c, m): (c, m) for _, c, m, _ in sorted(done, key=str)})
     bounds = lap_bounds(args.tracks, args.plant, car_file, rows, "default", points=grip["points"])[
         "tracks"
     ]
@@ -146,17 +158,18 @@ def main(argv=None):
         tgt = ", ".join(f"{c}: {b['targets'][c]:.3f}" for c in map("{:g}".format, args.cautions))
         print(
             f"{name}: QSS {b['qss_s']:.2f} s; target at caution {tgt}; "
-            f"ceiling {next(iter(b['ceiling'].values())):.3f}"
+            f"ceiling on the MPC's own path {next(iter(b['ceiling'].values())):.3f}"
         )
-        for (ctrl_name, c, track), ratios in sorted(done.items()):
+        for (ctrl_name, c, m, track), ratios in sorted(done.items(), key=str):
             if track != name:
                 continue
-            t, mean = b["targets"][f"{c:g}"], float(np.mean(ratios))
-            b.setdefault("achieved", {})[f"{ctrl_name}@{c:g}"] = mean
+            row = row_name(c, m)
+            t, ceil, mean = b["targets"][row], b["ceiling"][row], float(np.mean(ratios))
+            b.setdefault("achieved", {})[f"{ctrl_name}@{row}"] = mean
             print(
-                f"    {ctrl_name:>12} @ {c:g}: {mean:.3f} ({len(ratios)} laps), "
+                f"    {ctrl_name:>12} @ {row}: {mean:.3f} ({len(ratios)} laps), "
                 f"{100 * (mean / t - 1):+.1f} % vs its target, "
-                f"{100 * (mean / b['ceiling'][f'{c:g}'] - 1):+.1f} % vs the ceiling"
+                f"{100 * (mean / ceil - 1):+.1f} % vs the ceiling {ceil:.3f}"
             )
     _plot(grip, bounds, args, car_params)
     (args.out / "lap_ceiling.json").write_text(

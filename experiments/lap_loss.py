@@ -29,15 +29,19 @@ AY_BANDS = ((0.0, 4.0), (4.0, 8.0), (8.0, 12.0), (12.0, np.inf))
 """|a_y| bands (m/s^2) of the speeding-up phase."""
 
 
-def lap_loss(run_dir: Path, track_name: str, car_params, caution: float, rate_hz=50.0) -> dict:
-    """The decomposition of one recorded run's lap 2 (see the module docstring)."""
+def lap_loss(
+    run_dir: Path, track_name: str, car_params, caution: float, margin_m=None, rate_hz=50.0
+) -> dict:
+    """The decomposition of one recorded run's lap 2 (see the module docstring); ``margin_m``:
+    the run's path margin (None: the MPC's own)."""
     summary = json.loads((run_dir / "summary.json").read_text())
     laps = summary.get("lap_times_s") or []
     if len(laps) < 2:
         raise ValueError(
             f"{run_dir}: no flying lap (laps {laps}, aborted {summary.get('aborted')})"
         )
-    ctrl = make_controller("mpc", car_params, **controller_options("mpc", caution, None, "default"))
+    options = controller_options("mpc", caution, None, "default", margin_m)
+    ctrl = make_controller("mpc", car_params, **options)
     ctrl.reset(load_track(track_name))
     path, v_ref = ctrl.track, ctrl.speed.v_ref
     ds = load_dataset(run_dir / "bag", rate_hz)
@@ -88,6 +92,7 @@ def main(argv=None):
     ap.add_argument("--cautions", nargs="+", type=float, default=[0.74, 0.86])
     ap.add_argument("--plant", default="fest18_real")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--margin", type=float, help="path margin m (race.margins_m)")
     ap.add_argument("--out", type=Path, default=Path("out/lap_loss"))
     args = ap.parse_args(argv)
     car_file = args.ablation / "fit" / "vehicle.yaml"
@@ -97,7 +102,8 @@ def main(argv=None):
     car_params = load_car(car_file).params
     results = {}
     for c in args.cautions:
-        run = args.out / f"{args.controller}-c{c:g}-{args.track}-{args.plant}-s{args.seed}"
+        m = "" if args.margin is None else f"-m{args.margin:g}"
+        run = args.out / f"{args.controller}-c{c:g}{m}-{args.track}-{args.plant}-s{args.seed}"
         if not (run / "summary.json").exists():
             print(f"driving {run.name} ...", flush=True)
             drive(
@@ -112,8 +118,9 @@ def main(argv=None):
                 out=str(run),
                 record=True,
                 rules="default",
+                margin_m=args.margin,
             )
-        r = lap_loss(run, args.track, car_params, c)
+        r = lap_loss(run, args.track, car_params, c, args.margin)
         results[f"{c:g}"] = r
         print(
             f"caution {c:g}: lap {r['lap_s']:.2f} s, lost {r['lost_s']:.2f} s against the target "

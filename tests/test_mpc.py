@@ -422,7 +422,8 @@ def test_a_prepared_step_decides_as_an_unprepared_one(params, track):
     done, not the decision: the same commands as without it, to the QP tolerance."""
     runs = {}
     for prepare in (True, False):
-        c = MPCController(params)
+        # no wall-clock budget: on a loaded machine a step cut short by it decides differently
+        c = MPCController(params, solver={"time_budget_ms": 1e5})
         c.reset(track)
         cmds = []
         for i in range(6):
