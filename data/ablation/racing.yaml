@@ -9,6 +9,8 @@
 # 1.122 -> 1.076 and 1.122 -> 1.085 x QSS on festgp-trackdrive; the plant's ceiling on the 1.2 m
 # line is 1.031 / 1.056, on the 1.0 m line 0.990 / 1.019); 0.62 and
 # 0.86 are left out of the cautions (always slowest / never safe in the run without margins).
+# Measured (2026-12-20, 3ef92fb): mpc safe only at 1.2 m, the GP controllers at 1.0 m (0.74);
+# at 0.8 m no controller was clean at any caution.
 #   festgp ablation --config racing --out out/ablation-racing --workers 2
 rules: default
 recording: {tracks: [trackdrive-11, trackdrive-12], controller: mpc, cautions: [0.55, 0.74], laps: 3,
