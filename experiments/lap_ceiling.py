@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from festgp.ablation.bounds import SPEEDS_MPS, lap_bounds, mpc_config
+from festgp.ablation.pipeline import Setting
 from festgp.control.speed import SpeedTarget
 from festgp.mpc.config import speed_limit_mps
 from festgp.mpc.reference import controller_path, target_car
@@ -41,11 +42,6 @@ RUN = re.compile(
 )
 """An ablation run's folder name: controller, caution, path margin (absent: the MPC's own), track,
 plant, seed (festgp.ablation.pipeline.Setting.key)."""
-
-
-def row_name(caution: float, margin_m: float | None) -> str:
-    """A bounds row: the caution, with the path margin where one was set ("0.74/1m")."""
-    return f"{caution:g}" if margin_m is None else f"{caution:g}/{margin_m:g}m"
 
 
 def ramp_steer_check(plant, speed_mps: float, duration_s: float = 40.0) -> float:
@@ -149,8 +145,8 @@ def main(argv=None):
     print("ramp-steer check (time domain, max a_y m/s^2):", grip["ramp_steer_max_ay_mps2"])
 
     done = achieved(args.ablation, args.plant) if args.ablation else {}
-    rows = {row_name(c, None): c for c in args.cautions}
-    rows.update({row_name(c, m): (c, m) for _, c, m, _ in sorted(done, key=str)})
+    rows = {Setting(c).label: c for c in args.cautions}
+    rows.update({Setting(c, m).label: (c, m) for _, c, m, _ in sorted(done, key=str)})
     bounds = lap_bounds(args.tracks, args.plant, car_file, rows, "default", points=grip["points"])[
         "tracks"
     ]
@@ -163,7 +159,7 @@ def main(argv=None):
         for (ctrl_name, c, m, track), ratios in sorted(done.items(), key=str):
             if track != name:
                 continue
-            row = row_name(c, m)
+            row = Setting(c, m).label
             t, ceil, mean = b["targets"][row], b["ceiling"][row], float(np.mean(ratios))
             b.setdefault("achieved", {})[f"{ctrl_name}@{row}"] = mean
             print(

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from festgp.ablation.jobs import controller_options, drive
+from festgp.ablation.pipeline import Setting
 from festgp.logs import load_dataset
 from festgp.physics.params import load_car
 from festgp.sim.session import make_controller
@@ -102,8 +103,8 @@ def main(argv=None):
     car_params = load_car(car_file).params
     results = {}
     for c in args.cautions:
-        m = "" if args.margin is None else f"-m{args.margin:g}"
-        run = args.out / f"{args.controller}-c{c:g}{m}-{args.track}-{args.plant}-s{args.seed}"
+        setting = Setting(c, args.margin).key
+        run = args.out / f"{args.controller}-{setting}-{args.track}-{args.plant}-s{args.seed}"
         if not (run / "summary.json").exists():
             print(f"driving {run.name} ...", flush=True)
             drive(
