@@ -97,7 +97,7 @@ def bench_simulation() -> dict:
     """Closed-loop simulation speed (simulated s per wall s), pure pursuit on the FEST18 plant."""
     import tempfile
 
-    from festgp.sim.session import simulate
+    from festgp.session import simulate
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -129,23 +129,23 @@ def bench_mpc(laps: int = 2) -> dict:
     """RTI MPC on the FSG layout (realistic plant): per-step times over whole laps, IPOPT on the
     same recorded problems, lap time vs QSS, and the baselines on the same plant."""
     from festgp.control.baselines import BASELINES
+    from festgp.control.speed import qss_reference
+    from festgp.factory import make_plant
     from festgp.mpc.controller import MPCController
-    from festgp.mpc.study import (
+    from festgp.stats import percentiles
+    from festgp.study import (
         drive,
-        make_plant,
         record_qps,
         record_solver_calls,
         replay_qps,
         replay_with_ipopt,
     )
-    from festgp.sim.session import qss_reference
-    from festgp.stats import percentiles
     from festgp.track import load_track
 
     if not FSG_TRACK.exists():
         return {"skipped": f"{FSG_TRACK} not found (../shared absent)"}
     track = load_track(FSG_TRACK)
-    plant = make_plant(track)
+    plant = make_plant(track=track)
     params = plant.car.params
     qss = qss_reference(track, params)
     mpc = MPCController(params)
@@ -199,7 +199,7 @@ def bench_mpc(laps: int = 2) -> dict:
     # the other feedback (advanced step <-> QP solve at the step) on the same plant and laps
     other = "qp" if mpc.config.solver.feedback != "qp" else "advanced-step"
     o, _ = drive(
-        track, MPCController(params, solver={"feedback": other}), make_plant(track), laps, qss
+        track, MPCController(params, solver={"feedback": other}), make_plant(track=track), laps, qss
     )
     out["mpc_other_feedback"] = {
         "feedback": other,
@@ -213,7 +213,7 @@ def bench_mpc(laps: int = 2) -> dict:
         "aborted": o["aborted"],
     }
     for name, cls in BASELINES.items():
-        b, _ = drive(track, cls(params), make_plant(track), laps, qss)
+        b, _ = drive(track, cls(params), make_plant(track=track), laps, qss)
         out[name] = {
             "lap_times_s": b["lap_times_s"],
             "cones_hit": b["cones_hit"],
@@ -230,17 +230,19 @@ def bench_gp_mpc(laps: int = 2) -> dict:
     festgp.gp.data.TRAINING_PRESETS (the default's and data/ablation/racing.yaml's)."""
     import tempfile
 
+    from festgp.control.speed import qss_reference
+    from festgp.factory import make_plant
     from festgp.gp import FeatureSet, TrainConfig, train_gp
     from festgp.gp.data import TRAINING_PRESETS, pairs_from_logs, training_logs
     from festgp.mpc.controller import MPCController
-    from festgp.mpc.study import drive, make_plant
-    from festgp.sim.session import qss_reference, simulate
+    from festgp.session import simulate
+    from festgp.study import drive
     from festgp.track import load_track
 
     if not FSG_TRACK.exists():
         return {"skipped": f"{FSG_TRACK} not found (../shared absent)"}
     track = load_track(FSG_TRACK)
-    params = make_plant(track).car.params
+    params = make_plant(track=track).car.params
     qss = qss_reference(track, params)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -255,7 +257,7 @@ def bench_gp_mpc(laps: int = 2) -> dict:
                           config=TrainConfig(n_inducing=50, steps=300)).predictor  # fmt: skip
             train_s = time.perf_counter() - t0
             mpc = MPCController(params, gp=gp, uncertainty={"enabled": True})
-            s, _ = drive(track, mpc, make_plant(track), laps, qss)
+            s, _ = drive(track, mpc, make_plant(track=track), laps, qss)
             out[name] = {
                 "pairs": len(pairs),
                 "train_s": train_s,

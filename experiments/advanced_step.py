@@ -23,12 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
+from festgp.control.speed import qss_reference
+from festgp.factory import make_plant
 from festgp.mpc.controller import MPCController
 from festgp.mpc.problem import IA, IDD
 from festgp.mpc.rti import RTISolver
-from festgp.mpc.study import drive, make_plant
-from festgp.sim.session import qss_reference
 from festgp.stats import percentiles
+from festgp.study import drive
 from festgp.track import load_track
 
 FSG = Path(__file__).resolve().parents[2] / "shared/data/tracks/fssim/FSG.yaml"
@@ -67,7 +68,7 @@ def main() -> None:
     if not FSG.exists():
         raise SystemExit(f"{FSG} not found (../shared absent)")
     track = load_track(FSG)
-    plant = make_plant(track)
+    plant = make_plant(track=track)
     params = plant.car.params
     mpc = MPCController(params, solver={"feedback": "advanced-step"})
     log: list = []

@@ -14,10 +14,10 @@ import json
 from pathlib import Path
 
 from festgp.control.baselines import BASELINES
+from festgp.control.speed import qss_reference
 from festgp.sim.config import load_plant_config
 from festgp.sim.plant import DoubleTrackPlant
 from festgp.sim.runner import run_closed_loop
-from festgp.sim.session import qss_reference
 from festgp.track import load_track
 
 

@@ -28,7 +28,7 @@ from festgp.gp.data import pairs_from_logs
 from festgp.gp.features import DEFAULT_FEATURES, FeatureSet
 from festgp.logs import load_dataset
 from festgp.physics.params import load_car
-from festgp.physics.sysid_data import from_dataset
+from festgp.sysid.data import from_dataset
 
 FEATURE_SETS = {
     "base": DEFAULT_FEATURES,

@@ -32,9 +32,9 @@ from festgp.control.speed import SpeedTarget
 from festgp.mpc.config import speed_limit_mps
 from festgp.mpc.reference import controller_path, target_car
 from festgp.physics.params import load_car
+from festgp.sim.config import load_plant_config
 from festgp.sim.limits import SteadyStateSolver, ceiling_profile, grip_fraction
 from festgp.sim.plant import DoubleTrackPlant
-from festgp.sim.session import load_plant_config
 from festgp.track import load_track
 
 RUN = re.compile(

@@ -21,9 +21,9 @@ import numpy as np
 
 from festgp.ablation.jobs import controller_options, drive
 from festgp.ablation.pipeline import Setting
+from festgp.factory import make_controller
 from festgp.logs import load_dataset
 from festgp.physics.params import load_car
-from festgp.sim.session import make_controller
 from festgp.track import load_track
 
 AY_BANDS = ((0.0, 4.0), (4.0, 8.0), (8.0, 12.0), (12.0, np.inf))

@@ -26,10 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from festgp.control.speed import qss_reference
+from festgp.factory import make_plant
 from festgp.mpc.controller import MPCController
-from festgp.mpc.study import drive, make_plant
 from festgp.physics.params import load_car
-from festgp.sim.session import qss_reference
+from festgp.study import drive
 from festgp.track import load_track
 from festgp.track.qss import profile_lap_time
 
@@ -67,7 +68,7 @@ def main() -> None:
         name = variant if len(args.seeds) == 1 else f"{variant} seed {seed}"
         if len(args.track) > 1:
             name = f"{Path(track_name).stem} {name}"
-        plant = make_plant(track, args.plant)
+        plant = make_plant(args.plant, track)
         params = plant.car.params
         qss = qss_reference(track, params)
         model = params if args.vehicle is None else load_car(args.vehicle).params

@@ -28,12 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
+from festgp.control.speed import qss_reference
+from festgp.factory import make_plant
 from festgp.mpc.controller import MPCController
-from festgp.mpc.study import drive, make_plant
 from festgp.physics.params import load_car
 from festgp.sim.metrics import Footprint, cone_clearances
-from festgp.sim.session import qss_reference
 from festgp.stats import percentiles
+from festgp.study import drive
 from festgp.track import load_track
 
 FSG = Path(__file__).resolve().parents[2] / "shared/data/tracks/fssim/FSG.yaml"
@@ -74,7 +75,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("out/experiments/mpc_path_study"))
     args = ap.parse_args()
     track = load_track(args.track)
-    plant = make_plant(track, args.plant)
+    plant = make_plant(args.plant, track)
     params = plant.car.params
     qss = qss_reference(track, params)
     model = params if args.vehicle is None else load_car(args.vehicle).params

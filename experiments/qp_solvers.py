@@ -24,11 +24,12 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
+from festgp.control.speed import qss_reference
+from festgp.factory import make_plant
 from festgp.mpc.controller import MPCController
 from festgp.mpc.problem import IA, IDELTA, NW, NZ
-from festgp.mpc.study import drive, make_plant, record_qps
-from festgp.sim.session import qss_reference
 from festgp.stats import percentiles
+from festgp.study import drive, record_qps
 from festgp.track import load_track
 
 FSG = Path(__file__).resolve().parents[2] / "shared/data/tracks/fssim/FSG.yaml"
@@ -239,7 +240,7 @@ def main() -> None:
     if not FSG.exists():
         raise SystemExit(f"{FSG} not found: this study needs ../shared")
     track = load_track(FSG)
-    plant = make_plant(track)
+    plant = make_plant(track=track)
     mpc = MPCController(plant.car.params)
     qps = record_qps(mpc)
     drive(track, mpc, plant, args.laps, qss_reference(track, plant.car.params))

@@ -79,7 +79,7 @@ def sim(
     """Closed-loop simulation: writes the bag, summary.json and plots to OUT."""
     import json
 
-    from festgp.sim.session import simulate
+    from festgp.session import simulate
 
     options = {} if caution is None else {"caution": caution}
     if gp is not None:
@@ -111,8 +111,8 @@ def laptime(
     car: Path = CAR_OPTION,
 ) -> None:
     """Quasi-steady-state minimum lap time of the car on a track (the physical limit)."""
+    from festgp.control.speed import qss_reference
     from festgp.physics.params import DEFAULT_CAR_FILE, load_car
-    from festgp.sim.session import qss_reference
     from festgp.track import load_track
 
     t = load_track(track)
@@ -154,10 +154,10 @@ def replay(
     from rich.progress import Progress
 
     from festgp.can.rack import RackMap
+    from festgp.factory import make_controller
     from festgp.onboard.loop import ControlLoop
     from festgp.onboard.replay import replay_bag
     from festgp.physics.params import DEFAULT_CAR_FILE, load_car
-    from festgp.sim.session import make_controller
     from festgp.track import load_track
 
     car_obj = load_car(car or DEFAULT_CAR_FILE)
@@ -193,7 +193,7 @@ def fit(
     from rich.progress import Progress
 
     from festgp.physics.params import DEFAULT_CAR_FILE
-    from festgp.physics.sysid import FitOptions, fit_logs
+    from festgp.sysid.fit import FitOptions, fit_logs
 
     with Progress(transient=True) as bar:
         task = bar.add_task("fit", total=None)

@@ -123,7 +123,7 @@ def closed_loop_report(
     controllers: tuple[str, ...] = ("pure-pursuit", "mpc"),
 ):
     """Each controller on the simulated FEST18 (realistic plant); one lap table side by side."""
-    from festgp.sim.session import simulate
+    from festgp.session import simulate
 
     results = {}
     for name in controllers:

@@ -116,7 +116,7 @@ def drive(adapter, estimates, sleep_s=0.0):
 def test_pairs_match_the_log_pipeline(params, small_gp):
     """The online pair of a pose interval is the one pairs_from_logs forms from the log."""
     from festgp.gp.data import pairs_from_logs
-    from festgp.physics.sysid_data import LogArrays
+    from festgp.sysid.data import LogArrays
 
     pred = small_gp[0]
     n = 200
@@ -272,8 +272,8 @@ def drop_gp(params, tmp_path_factory):
     """A GP trained on 2 recorded laps of the unpatched plant."""
     from festgp.gp.data import pairs_from_logs
     from festgp.logs import load_dataset
-    from festgp.physics.sysid_data import from_dataset
-    from festgp.sim.session import simulate
+    from festgp.session import simulate
+    from festgp.sysid.data import from_dataset
 
     out = tmp_path_factory.mktemp("adapt") / "train"
     simulate(
@@ -288,14 +288,13 @@ def drop_gp(params, tmp_path_factory):
 def _drop_run(params, track, gp, grip: bool):
     """2 laps of the adapting GP-MPC (``gp-mpc-online``, synchronous) on the plant with the
     friction drop; ``grip``: with the grip map (festgp.mpc.grip) or the GP's adaptation alone."""
-    from festgp.mpc.study import make_plant
+    from festgp.factory import make_controller, make_plant
     from festgp.sim.runner import run_closed_loop
-    from festgp.sim.session import make_controller
 
     adapt = {"background": False, "record": True, "update_period_s": 1.0}
     adapt["grip"] = {"enabled": grip}
     ad = make_controller("gp-mpc-online", params, gp=gp, adapt=adapt, **MPC_OPTIONS)
-    res = run_closed_loop(track, ad, make_plant(track, "fest18_friction_drop"), laps=2)
+    res = run_closed_loop(track, ad, make_plant("fest18_friction_drop", track), laps=2)
     ad.flush()
     s = np.asarray(track.project(res.body[:, :2])[0])
     lap = np.concatenate([[0], np.cumsum(np.diff(s) < -0.5 * track.length)])
@@ -390,7 +389,7 @@ def test_friction_drop_grip_map_finds_the_patch_and_the_mpc_slows_down(drop_run_
 
 
 def test_festgp_sim_writes_the_grip_map_of_the_online_gp_mpc(drop_gp, tmp_path):
-    from festgp.sim.session import simulate
+    from festgp.session import simulate
 
     opts = {**MPC_OPTIONS, "gp": drop_gp, "adapt": {"background": False}}
     res = simulate(

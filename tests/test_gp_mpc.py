@@ -101,10 +101,10 @@ def test_tightening_is_bounded_and_slows_where_unsure(gp_controller, params):
 
 
 def test_gp_mpc_drives_and_reports_its_uncertainty(gp_controller, params, track):
-    from festgp.mpc.study import make_plant
+    from festgp.factory import make_plant
     from festgp.sim.runner import run_closed_loop
 
-    plant = make_plant(track, "ideal")
+    plant = make_plant("ideal", track)
     res = run_closed_loop(track, gp_controller, plant, laps=1, max_time_s=6.0)
     assert res.summary["aborted"] is None or res.summary["aborted"].startswith("time limit")
     assert np.all(np.isfinite(res.accel_cmd)) and res.body[-1, 3] > 5.0  # it got going

@@ -482,9 +482,9 @@ def test_core_library_imports_no_ros():
 
     code = (
         "import sys\n"
-        "import festgp.logs, festgp.physics.sysid, festgp.mpc.controller, festgp.mpc.adapt\n"
+        "import festgp.logs, festgp.sysid.fit, festgp.mpc.controller, festgp.mpc.adapt\n"
         "import festgp.gp, festgp.onboard.loop, festgp.onboard.replay, festgp.can\n"
-        "import festgp.sim.session, festgp.ablation, festgp.sweep, festgp.cli\n"
+        "import festgp.session, festgp.ablation, festgp.sweep, festgp.cli\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rclpy_msgs'))\n"
         "assert not bad, bad\n"
     )

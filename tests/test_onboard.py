@@ -211,7 +211,7 @@ def test_loop_uses_the_filter_when_the_twist_has_no_vy(car, straight):
 
 @pytest.fixture(scope="module")
 def pp_bag(tmp_path_factory):
-    from festgp.sim.session import simulate
+    from festgp.session import simulate
 
     out = tmp_path_factory.mktemp("pp_run")
     simulate("festgp-trackdrive", "pure-pursuit", laps=1, out=out, show_progress=False)

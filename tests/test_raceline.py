@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from festgp.sim.session import qss_reference
+from festgp.control.speed import qss_reference
 from festgp.track import Track
 from festgp.track.raceline import min_curvature_offsets, racing_line
 

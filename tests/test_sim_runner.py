@@ -10,11 +10,11 @@ import pytest
 from festgp.control.base import Command
 from festgp.control.baselines import PurePursuit
 from festgp.logs import BagRecorder, bag_topics, load_dataset
+from festgp.session import simulate
 from festgp.sim.config import load_plant_config
 from festgp.sim.metrics import LapCounter
 from festgp.sim.plant import DoubleTrackPlant
 from festgp.sim.runner import GT_EXTRAS, run_closed_loop
-from festgp.sim.session import simulate
 from festgp.track import load_track
 
 SUMMARY_KEYS = {

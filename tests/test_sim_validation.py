@@ -179,7 +179,7 @@ def test_smoothed_velocities_beat_raw_slam_on_a_plant_log(real_bag):
     from festgp.logs import load_dataset
     from festgp.logs import topics as T
     from festgp.logs.smoother import smooth_log
-    from festgp.physics.sysid_data import from_dataset
+    from festgp.sysid.data import from_dataset
 
     ds = load_dataset(real_bag, 50.0)
     v, std = smooth_log(ds)  # smoothed at 100 Hz from the bag, on the 50 Hz grid

@@ -12,7 +12,8 @@ import yaml
 from festgp.logs import topics as T
 from festgp.logs.dataset import LogDataset
 from festgp.physics.params import load_car
-from festgp.physics.sysid import (
+from festgp.physics.tyre import LinearTyre
+from festgp.sysid.fit import (
     FitOptions,
     FitSpec,
     LogArrays,
@@ -23,9 +24,8 @@ from festgp.physics.sysid import (
     make_windows,
     split_by_lap,
 )
-from festgp.physics.sysid_bench import TRUE_SCALES, TRUE_STEERING, excitation_logs, perturbed
-from festgp.physics.sysid_params import LOG_SCALE, apply, get_value, locate
-from festgp.physics.tyre import LinearTyre
+from festgp.sysid.params import LOG_SCALE, apply, get_value, locate
+from festgp.sysid.synthetic import TRUE_SCALES, TRUE_STEERING, excitation_logs, perturbed
 
 RATE_HZ = 50.0
 

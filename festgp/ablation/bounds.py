@@ -2,7 +2,7 @@
 allows.
 
 As ratios to the QSS lap the table is measured against (the centre line, the nominal car's
-friction circle at static tyre loads: festgp.sim.session.qss_reference):
+friction circle at static tyre loads: festgp.control.speed.qss_reference):
 
 * ``targets``: per table row, the lap time of the target-speed profile its caution gives on its
   path (festgp.mpc.reference: racing line or centre line, acceleration bounds, speed bound); a
@@ -18,14 +18,13 @@ from __future__ import annotations
 import numpy as np
 
 from festgp.ablation.jobs import controller_options
-from festgp.control.speed import SpeedTarget
+from festgp.control.speed import SpeedTarget, qss_reference
 from festgp.mpc.config import load_mpc_config, speed_limit_mps
 from festgp.mpc.reference import controller_path, target_car
 from festgp.physics.params import load_car
 from festgp.sim.config import load_plant_config
 from festgp.sim.limits import SteadyStateSolver, ceiling_profile, grip_fraction
 from festgp.sim.plant import DoubleTrackPlant
-from festgp.sim.session import qss_reference
 from festgp.track import load_track
 from festgp.track.qss import profile_lap_time
 

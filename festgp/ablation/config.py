@@ -8,7 +8,7 @@ from pathlib import Path
 from festgp.ablation.jobs import RULES
 from festgp.errors import InputFileError
 from festgp.gp.features import SOURCES as GP_FEATURES
-from festgp.physics.sysid_data import REFERENCES as GP_REFERENCES
+from festgp.sysid.data import REFERENCES as GP_REFERENCES
 from festgp.yamlconfig import load_config
 
 ABLATION_DIR = Path(__file__).resolve().parents[2] / "data" / "ablation"
@@ -35,7 +35,7 @@ class Recording:
 
 @dataclass(frozen=True)
 class Fit:
-    """System identification (festgp.physics.sysid.fit_logs) settings."""
+    """System identification (festgp.sysid.fit.fit_logs) settings."""
 
     enabled: bool = True
     adam_steps: int = 150

@@ -30,7 +30,7 @@ OUTSIDE_EXTRA_M = 0.5
 def controller_options(
     controller: str, caution: float, gp: str | None, rules="centre", margin_m: float | None = None
 ) -> dict:
-    """Options of festgp.sim.session.make_controller for one ablation controller.
+    """Options of festgp.factory.make_controller for one ablation controller.
 
     ``rules="centre"``: the caution scales the whole QSS profile (the road's grip as the model
     has it) of the centre line, with the target-speed rules the earlier ablations were measured
@@ -84,8 +84,8 @@ def drive(
     rules: str = "centre",
     margin_m: float | None = None,
 ) -> dict:
-    """One closed-loop run (festgp.sim.session.simulate); the summary's key figures."""
-    from festgp.sim.session import simulate
+    """One closed-loop run (festgp.session.simulate); the summary's key figures."""
+    from festgp.session import simulate
 
     res = simulate(
         track,

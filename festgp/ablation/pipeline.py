@@ -1,7 +1,7 @@
 """The ablation pipeline (see :mod:`festgp.ablation`); every step writes under ``out``:
 
     out/train/<track>/         training runs (bags) recorded with a cautious physics MPC
-    out/fit/vehicle.yaml       physics fitted to them by gradient descent (festgp.physics.sysid)
+    out/fit/vehicle.yaml       physics fitted to them by gradient descent (festgp.sysid.fit)
     out/gp/gp.npz              the GP residual trained on them against the fitted physics
     out/tune/, out/race/       one summary JSON per run (festgp.sweep; ``resume`` skips done ones)
     out/model_rmse/            prediction RMSE of the fitted physics and physics + GP on test logs
@@ -121,7 +121,7 @@ def record_training(cfg: AblationConfig, out: Path, address, workers, progress) 
 
 def fit_physics(cfg: AblationConfig, bags, out: Path, progress) -> tuple[Path, dict]:
     from festgp.physics.params import DEFAULT_CAR_FILE
-    from festgp.physics.sysid import FitOptions, fit_logs
+    from festgp.sysid.fit import FitOptions, fit_logs
 
     folder = out / "fit"
     folder.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,7 @@ import numpy as np
 from festgp.physics.params import GRAVITY_MPS2, VehicleParams
 from festgp.physics.tyre import MF52Lateral
 from festgp.track.geometry import Track
-from festgp.track.qss import QSSCar, speed_profile
+from festgp.track.qss import QSSCar, lap_time, speed_profile
 
 
 def _tyre_mu(tyre, fz_n: float) -> float | None:
@@ -163,3 +163,8 @@ class SpeedTarget:
         """Acceleration command from :func:`speed_command` with these settings (m/s^2)."""
         st = self.settings
         return speed_command(v_target, v, st.k_v_per_s, st.a_min_mps2, st.a_max_mps2)
+
+
+def qss_reference(track, params) -> float:
+    """Quasi-steady-state minimum lap time (s) of the car on the track (flying lap)."""
+    return float(lap_time(track, qss_car_from_params(params)))

@@ -16,7 +16,7 @@ same settings made it 1.6-2.5 times worse (with ground-truth velocities: 3 times
 10 Hz SLAM pairs cut it by 40-50 %. Short-step targets are therefore not the
 default; which to use should be chosen by multi-step validation on held-out laps.
 
-Per log (:class:`festgp.physics.sysid_data.LogArrays`, what system identification reads too):
+Per log (:class:`festgp.sysid.data.LogArrays`, what system identification reads too):
 
 * rows: the grid rows where a fresh SLAM sample (v_x, v_y) arrived (age below one grid period),
   so every target uses measured, not held, values; with ground truth (no ages), one row every
@@ -82,11 +82,11 @@ and ``experiments/gp_targets.py`` read them from here."""
 
 
 def training_logs(bags: Sequence, reference: str = "slam", rate_hz: float = 20.0) -> list:
-    """:class:`~festgp.physics.sysid_data.LogArrays` of run bags for :func:`pairs_from_logs`:
+    """:class:`~festgp.sysid.data.LogArrays` of run bags for :func:`pairs_from_logs`:
     each bag read at ``rate_hz`` (:func:`festgp.logs.load_dataset`), velocities from
     ``reference`` (``"smoothed"``, ``"slam"`` or ``"ground_truth"``), measured steering."""
     from festgp.logs import load_dataset
-    from festgp.physics.sysid_data import from_dataset
+    from festgp.sysid.data import from_dataset
 
     return [from_dataset(load_dataset(b, rate_hz), reference=reference) for b in bags]
 

@@ -112,9 +112,9 @@ class ControllerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _build(self) -> None:
+        from festgp.factory import make_controller
         from festgp.mpc.controller import MPCController
         from festgp.physics.params import DEFAULT_CAR_FILE, load_car
-        from festgp.sim.session import make_controller
         from festgp.track import load_track
 
         t0 = time.perf_counter()

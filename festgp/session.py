@@ -14,73 +14,13 @@ from pathlib import Path
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from festgp.control.baselines import BASELINES
-from festgp.control.speed import qss_car_from_params
+from festgp.control.speed import qss_reference
+from festgp.factory import make_controller, make_plant
+from festgp.logs import BagRecorder
 from festgp.physics.params import load_car
-from festgp.sim.config import load_plant_config
-from festgp.sim.plant import DoubleTrackPlant, patches_from_track
 from festgp.sim.plots import plot_grip_map, plot_run
 from festgp.sim.runner import GT_EXTRAS, RunResult, run_closed_loop, write_summary
-from festgp.track import lap_time, load_track
-
-
-def _mpc(solver: str, model: str = "dynamic"):
-    def make(params, **options):
-        from festgp.mpc.controller import MPCController
-
-        if model != "dynamic":
-            options = {"model": model, **options}
-        return MPCController(params, backend=solver, **options)
-
-    make.__doc__ = f"MPC ({model} model, {solver} solver); options go to MPCController."
-    return make
-
-
-def _gp_mpc(tighten: bool):
-    def make(params, gp=None, **options):
-        """GP-MPC: ``gp`` is a GP file (festgp gp train) or a Predictor."""
-        from festgp.gp.io import load_gp
-        from festgp.mpc.controller import MPCController
-
-        if gp is None:
-            raise ValueError("gp-mpc needs a GP: --gp FILE (trained with `festgp gp train`)")
-        pred = load_gp(gp) if isinstance(gp, str | Path) else gp
-        unc = {**options.pop("uncertainty", {}), "enabled": tighten}
-        return MPCController(params, gp=pred, uncertainty=unc, **options)
-
-    return make
-
-
-def _gp_mpc_online(params, gp=None, adapt=None, **options):
-    """GP-MPC adapting its GP online (festgp.mpc.adapt); ``adapt``: AdaptConfig fields."""
-    from festgp.mpc.adapt import AdaptConfig, OnlineAdapter
-
-    return OnlineAdapter(_gp_mpc(True)(params, gp=gp, **options), AdaptConfig(**(adapt or {})))
-
-
-CONTROLLERS = dict(BASELINES)
-CONTROLLERS.update(
-    {
-        "mpc": _mpc("rti"),
-        "mpc-ipopt": _mpc("ipopt"),
-        "linear-mpc": _mpc("rti", "linear"),
-        "gp-mpc": _gp_mpc(True),
-        "gp-mpc-online": _gp_mpc_online,
-        "gp-mean-mpc": _gp_mpc(False),
-    }
-)
-
-
-def make_controller(name: str, params, **options):
-    """A controller by its CLI name, e.g. ``pure-pursuit``, ``stanley``."""
-    if name not in CONTROLLERS:
-        raise ValueError(f"unknown controller {name!r}; choose one of {sorted(CONTROLLERS)}")
-    return CONTROLLERS[name](params, **options)
-
-
-def qss_reference(track, params) -> float:
-    """Quasi-steady-state minimum lap time (s) of the car on the track (flying lap)."""
-    return float(lap_time(track, qss_car_from_params(params)))
+from festgp.track import load_track
 
 
 def simulate(
@@ -105,9 +45,8 @@ def simulate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     track = load_track(track_name)
-    config = load_plant_config(plant_file)
-    patches = patches_from_track(track, config.effects.friction_patches)
-    plant = DoubleTrackPlant(config, load_car(config.car_path()), patches=patches)
+    plant = make_plant(plant_file, track)
+    config = plant.config
     params = plant.car.params if controller_car is None else load_car(controller_car).params
     controller = make_controller(controller_name, params, **(controller_options or {}))
     qss = qss_reference(track, plant.car.params)
@@ -123,8 +62,6 @@ def simulate(
     }
     recorder = None
     if record:
-        from festgp.logs import BagRecorder
-
         recorder = BagRecorder(
             out / "bag", extra_state_fields=GT_EXTRAS, metadata=meta, overwrite=overwrite
         )

@@ -26,7 +26,7 @@ import numpy as np
 from festgp.physics.dynamic import IDELTA, IR, IVX, dynamic_bicycle
 from festgp.physics.integrators import discretize
 from festgp.physics.params import VehicleParams, load_car
-from festgp.physics.sysid_data import LogArrays
+from festgp.sysid.data import LogArrays
 
 TRUE_SCALES = {
     "yaw_inertia": 1.15,
@@ -39,7 +39,7 @@ TRUE_STEERING = {"offset_rad": math.radians(0.5), "gain": 0.95}
 
 def perturbed(nominal: VehicleParams, scales=TRUE_SCALES, steering=TRUE_STEERING):
     """``nominal`` with positive parameters scaled by ``scales`` and the steering map set."""
-    from festgp.physics.sysid_params import get_value, set_value
+    from festgp.sysid.params import get_value, set_value
 
     params = nominal
     for name, s in scales.items():
@@ -133,14 +133,14 @@ def bench_sysid(
     options=None,
     repeat: int = 2,
 ) -> dict:
-    """Time :func:`~festgp.physics.sysid.fit` on ``laps`` synthetic laps of ``lap_s``.
+    """Time :func:`~festgp.sysid.fit.fit` on ``laps`` synthetic laps of ``lap_s``.
 
     Returns the data size, the time to cut windows, the fit time of each repeat (the first
     includes jit compilation) and the relative errors of the recovered parameters.
     """
-    from festgp.physics.sysid import FitOptions, fit
-    from festgp.physics.sysid_data import make_windows
-    from festgp.physics.sysid_params import get_value
+    from festgp.sysid.data import make_windows
+    from festgp.sysid.fit import FitOptions, fit
+    from festgp.sysid.params import get_value
 
     car = load_car()
     truth = perturbed(car.params)

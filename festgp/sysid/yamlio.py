@@ -23,8 +23,8 @@ import jax
 import yaml
 
 from festgp.physics.params import _CONVERSIONS, DEFAULT_CAR_FILE, load_car
-from festgp.physics.sysid_data import SysidError
 from festgp.physics.tyre import LinearTyre, MF52Lateral, SimplePacejka
+from festgp.sysid.data import SysidError
 
 _MF52_KEYS = ("pcy1", "pdy1", "pdy2", "pey1", "pey2", "pky1", "pky2", "lmuy")
 _MODELS = {MF52Lateral: ("mf52", "tir"), SimplePacejka: ("simple",), LinearTyre: ("linear",)}
@@ -67,7 +67,7 @@ def _logs_text(logs) -> str:
 
 
 def write_fitted_yaml(result, path: str | Path, base: str | Path | None = None) -> Path:
-    """Write ``result`` (a :class:`~festgp.physics.sysid.FitResult`) as a vehicle YAML."""
+    """Write ``result`` (a :class:`~festgp.sysid.fit.FitResult`) as a vehicle YAML."""
     out = Path(path)
     base = Path(base or result.base_yaml or DEFAULT_CAR_FILE)
     doc = copy.deepcopy(yaml.safe_load(base.read_text()))
@@ -111,7 +111,7 @@ def write_fitted_yaml(result, path: str | Path, base: str | Path | None = None) 
         }
 
     lines = [
-        f"# Vehicle parameters fitted by festgp sysid (festgp.physics.sysid) on {result.date}.",
+        f"# Vehicle parameters fitted by festgp sysid (festgp.sysid.fit) on {result.date}.",
         f"# Base file: {base}",
         f"# Logs used ({len(result.logs)}):",
         *(f"#   - {lg}" for lg in result.logs),

@@ -8,8 +8,8 @@ by whole laps (:func:`split_by_lap`) -> :func:`fit` -> :class:`FitResult` (fitte
 :func:`fit_logs` does it all from bag folders.
 
 What is free is a :class:`FitSpec` (I_z, each axle's cornering-stiffness and, optionally, friction
-scale, steering offset and gain; :mod:`festgp.physics.sysid_params`); the loss is the multi-step
-prediction error of (v_x, v_y, r) over each window (:mod:`festgp.physics.sysid_loss`). Optax
+scale, steering offset and gain; :mod:`festgp.sysid.params`); the loss is the multi-step
+prediction error of (v_x, v_y, r) over each window (:mod:`festgp.sysid.loss`). Optax
 Adam on random mini-batches of windows, then L-BFGS (optax's ``scale_by_lbfgs`` direction, the
 core of ``optax.lbfgs``, with an Armijo backtracking line search) on all of them; every model
 evaluation is one jit-compiled function on fixed-size chunks of windows. The validation loss
@@ -17,7 +17,7 @@ evaluation is one jit-compiled function on fixed-size chunks of windows. The val
 phase stops after ``patience`` evaluations without improvement (early stopping), and the point
 kept is the latest one within ``val_tolerance`` of the best validation loss.
 
-Measured (``python -m festgp.physics.sysid_bench``, 2-core machine shared with other jobs): 10
+Measured (``python -m festgp.sysid.synthetic``, 2-core machine shared with other jobs): 10
 synthetic laps of 25 s at 50 Hz (2450 windows of 0.5 s) fit in 11.5 s from a cold start (jit
 compilation included), 7.5 s warm; at 20 Hz (960 windows of 1 s) 12.9 s and 7.3 s.
 """
@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from festgp.physics.params import Car, VehicleParams, load_car
-from festgp.physics.sysid_data import (
+from festgp.sysid.data import (
     CHANNELS,
     LogArrays,
     SysidError,
@@ -46,8 +46,8 @@ from festgp.physics.sysid_data import (
     make_windows,
     split_by_lap,
 )
-from festgp.physics.sysid_loss import LBFGS, Objective, adam_update, lbfgs_step
-from festgp.physics.sysid_params import (
+from festgp.sysid.loss import LBFGS, Objective, adam_update, lbfgs_step
+from festgp.sysid.params import (
     PARAMETERS,
     FitSpec,
     _prior_sigma_z,
@@ -177,9 +177,9 @@ class FitResult:
         """Write a vehicle YAML (the format of ``data/fest18/vehicle.yaml``) with the fit.
 
         ``base``: the file the nominal parameters came from (default: the fitted car's source,
-        else the FEST18 file). See :func:`festgp.physics.sysid_yaml.write_fitted_yaml`.
+        else the FEST18 file). See :func:`festgp.sysid.yamlio.write_fitted_yaml`.
         """
-        from festgp.physics.sysid_yaml import write_fitted_yaml
+        from festgp.sysid.yamlio import write_fitted_yaml
 
         return write_fitted_yaml(self, path, base)
 

@@ -24,8 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from festgp.physics.params import VehicleParams
-from festgp.physics.sysid_data import SysidError
 from festgp.physics.tyre import LinearTyre, MF52Lateral, SimplePacejka
+from festgp.sysid.data import SysidError
 
 LOG_SCALE = 0.1
 """Log-ratio per optimiser unit for positive constants (e^0.1: about 10 %)."""

@@ -9,17 +9,8 @@ import time
 import numpy as np
 
 from festgp.mpc.controller import MPCController
-from festgp.physics.params import load_car
-from festgp.sim.config import load_plant_config
-from festgp.sim.plant import DoubleTrackPlant, patches_from_track
 from festgp.sim.runner import run_closed_loop
 from festgp.stats import percentiles
-
-
-def make_plant(track, plant_file: str = "fest18_real") -> DoubleTrackPlant:
-    cfg = load_plant_config(plant_file)
-    patches = patches_from_track(track, cfg.effects.friction_patches)
-    return DoubleTrackPlant(cfg, load_car(cfg.car_path()), patches=patches)
 
 
 def drive(track, controller, plant, laps: int, qss_lap_time_s: float, **kw) -> dict:

@@ -3,7 +3,7 @@
 Each window starts from the measured (v_x, v_y, r) and is rolled out with the logged inputs: RK4
 through :func:`~festgp.physics.integrators.discretize`, ``lax.scan`` per window, ``vmap`` over
 windows; at each step the model's steering state is set to the logged angle and ramped to the next
-one by ``ddelta`` (:mod:`festgp.physics.sysid_data`). The error of each channel at each target's
+one by ``ddelta`` (:mod:`festgp.sysid.data`). The error of each channel at each target's
 measurement time, divided by the channel's scale, squared and averaged per channel, then over the
 channels, is the data loss (the k-step-ahead prediction error, Ljung, *System Identification*,
 2nd ed., 7.3; multiple shooting over short windows keeps it smooth in the parameters). The prior
@@ -27,7 +27,7 @@ import optax
 from festgp.physics.dynamic import IDELTA, IR, IVX, dynamic_bicycle
 from festgp.physics.integrators import discretize
 from festgp.physics.params import VehicleParams
-from festgp.physics.sysid_params import apply
+from festgp.sysid.params import apply
 
 
 def rollout_windows(params: VehicleParams, w: dict, dt: float, substeps: int):

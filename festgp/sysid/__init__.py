@@ -1,0 +1,2 @@
+"""System identification on logged laps: data windows, fit-able parameters, rollout loss, the
+gradient-descent fit and the fitted-YAML writer."""
