@@ -20,8 +20,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
+# Two workers (one per core, tests grouped by file so module fixtures compile once), then the
+# real-time tests alone, so their deadlines are not judged on a machine the other worker loads.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not serial"
+	$(PY) -m pytest -q -m serial
 
 demo: $(STAMP)
 	$(VENV)/bin/festgp demo --out out/demo

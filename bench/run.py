@@ -15,6 +15,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from sysid_bench import bench_sysid  # bench/sysid_bench.py, beside this script
 
 import festgp
 from festgp.physics.dynamic import dynamic_bicycle
@@ -130,8 +131,7 @@ def bench_mpc(laps: int = 2) -> dict:
     same recorded problems, lap time vs QSS, and the baselines on the same plant."""
     from festgp.control.baselines import BASELINES
     from festgp.control.speed import qss_reference
-    from festgp.factory import make_plant
-    from festgp.mpc.controller import MPCController
+    from festgp.factory import make_controller, make_plant
     from festgp.stats import percentiles
     from festgp.study import (
         drive,
@@ -148,7 +148,7 @@ def bench_mpc(laps: int = 2) -> dict:
     plant = make_plant(track=track)
     params = plant.car.params
     qss = qss_reference(track, params)
-    mpc = MPCController(params)
+    mpc = make_controller("mpc", params)
     calls = record_solver_calls(mpc)
     qps = record_qps(mpc)
     s, _ = drive(track, mpc, plant, laps, qss)
@@ -199,7 +199,11 @@ def bench_mpc(laps: int = 2) -> dict:
     # the other feedback (advanced step <-> QP solve at the step) on the same plant and laps
     other = "qp" if mpc.config.solver.feedback != "qp" else "advanced-step"
     o, _ = drive(
-        track, MPCController(params, solver={"feedback": other}), make_plant(track=track), laps, qss
+        track,
+        make_controller("mpc", params, solver={"feedback": other}),
+        make_plant(track=track),
+        laps,
+        qss,
     )
     out["mpc_other_feedback"] = {
         "feedback": other,
@@ -212,8 +216,8 @@ def bench_mpc(laps: int = 2) -> dict:
         "cycle_ms": o["cycle_time_ms"],
         "aborted": o["aborted"],
     }
-    for name, cls in BASELINES.items():
-        b, _ = drive(track, cls(params), make_plant(track=track), laps, qss)
+    for name in BASELINES:
+        b, _ = drive(track, make_controller(name, params), make_plant(track=track), laps, qss)
         out[name] = {
             "lap_times_s": b["lap_times_s"],
             "cones_hit": b["cones_hit"],
@@ -231,10 +235,9 @@ def bench_gp_mpc(laps: int = 2) -> dict:
     import tempfile
 
     from festgp.control.speed import qss_reference
-    from festgp.factory import make_plant
-    from festgp.gp import FeatureSet, TrainConfig, train_gp
-    from festgp.gp.data import TRAINING_PRESETS, pairs_from_logs, training_logs
-    from festgp.mpc.controller import MPCController
+    from festgp.factory import make_controller, make_plant
+    from festgp.gp import TrainConfig
+    from festgp.gp.data import TRAINING_PRESETS, train_from_logs
     from festgp.session import simulate
     from festgp.study import drive
     from festgp.track import load_track
@@ -249,18 +252,13 @@ def bench_gp_mpc(laps: int = 2) -> dict:
         rec = Path(tmp) / "rec"
         simulate("festgp-trackdrive", "mpc", laps=2, out=rec, record=True, show_progress=False)
         for name, preset in TRAINING_PRESETS.items():
-            features = FeatureSet(names=preset.features)
-            logs = training_logs([rec / "bag"], preset.reference, preset.rate_hz)
-            pairs = pairs_from_logs(logs, params, features, step_s=preset.step_s)
-            t0 = time.perf_counter()
-            gp = train_gp(pairs.x, pairs.y, features=features,
-                          config=TrainConfig(n_inducing=50, steps=300)).predictor  # fmt: skip
-            train_s = time.perf_counter() - t0
-            mpc = MPCController(params, gp=gp, uncertainty={"enabled": True})
+            config = TrainConfig(n_inducing=50, steps=300)
+            res, report = train_from_logs([rec / "bag"], params, preset, config)
+            mpc = make_controller("gp-mpc", params, gp=res.predictor)
             s, _ = drive(track, mpc, make_plant(track=track), laps, qss)
             out[name] = {
-                "pairs": len(pairs),
-                "train_s": train_s,
+                "pairs": len(report.pairs),
+                "train_s": report.train_s,
                 "lap_times_s": s["lap_times_s"],
                 "cones_hit": s["cones_hit"],
                 "track_limit_violations": s["track_limit_violations"],
@@ -294,6 +292,11 @@ def _table(results: dict) -> str:
         lines.append(
             f"{'tyre MF5.2 fit (' + str(t['points']) + ' points)':<60} {t['fit_wall_s']:>10.3f} s"
         )
+    if "sysid" in results:
+        f = results["sysid"]
+        label = f"system identification, {f['laps']} synthetic laps ({f['windows']} windows)"
+        fits = " / ".join(f"{s:.1f}" for s in f["fit_s"])
+        lines.append(f"{label:<60} {fits:>10} s (cold / warm)")
     for key, r in results.get("simulation", {}).items():
         label = f"closed loop, pure pursuit, 1 kHz plant ({key.replace('_', ' ')})"
         lines.append(f"{label:<60} {r['real_time_factor']:>9.1f} x real time")
@@ -366,6 +369,7 @@ def main() -> None:
         "cpu_count": __import__("os").cpu_count(),
         "model": [bench_model(params, s) for s in (1, 4)],
         "tyre_fit": bench_tyre_fit(),
+        "sysid": {k: v for k, v in bench_sysid().items() if k != "table"},
         "simulation": bench_simulation(),
         "mpc": bench_mpc(),
         "gp_mpc": bench_gp_mpc(),

@@ -24,8 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from festgp.control.speed import qss_reference
-from festgp.factory import make_plant
-from festgp.mpc.controller import MPCController
+from festgp.factory import make_controller, make_plant
 from festgp.mpc.problem import IA, IDD
 from festgp.mpc.rti import RTISolver
 from festgp.stats import percentiles
@@ -70,7 +69,7 @@ def main() -> None:
     track = load_track(FSG)
     plant = make_plant(track=track)
     params = plant.car.params
-    mpc = MPCController(params, solver={"feedback": "advanced-step"})
+    mpc = make_controller("mpc", params, solver={"feedback": "advanced-step"})
     log: list = []
     _record(mpc.solver, log)
     summary, _ = drive(track, mpc, plant, args.laps, qss_reference(track, params))

@@ -15,8 +15,7 @@ from pathlib import Path
 
 from festgp.control.baselines import BASELINES
 from festgp.control.speed import qss_reference
-from festgp.sim.config import load_plant_config
-from festgp.sim.plant import DoubleTrackPlant
+from festgp.factory import make_controller, make_plant
 from festgp.sim.runner import run_closed_loop
 from festgp.track import load_track
 
@@ -30,12 +29,11 @@ def main() -> None:
     track = load_track(args.track)
     rows = []
     for plant_name in ("ideal", "fest18_real"):
-        plant = DoubleTrackPlant(load_plant_config(plant_name))
+        plant = make_plant(plant_name)
         qss = qss_reference(track, plant.car.params)
-        for name, cls in BASELINES.items():
-            res = run_closed_loop(
-                track, cls(plant.car.params), plant, laps=args.laps, qss_lap_time_s=qss
-            )
+        for name in BASELINES:
+            ctrl = make_controller(name, plant.car.params)
+            res = run_closed_loop(track, ctrl, plant, laps=args.laps, qss_lap_time_s=qss)
             s = res.summary
             rows.append({"plant": plant_name, "controller": name, **s})
             laps = " ".join(f"{t:6.2f}" for t in s["lap_times_s"]) or "  -   "

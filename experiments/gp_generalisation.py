@@ -6,7 +6,7 @@ the simulator's ground truth, for a feature set with and without the steering ra
         [--params data/fest18/vehicle.yaml] [--out out/experiments/gp_generalisation]
 
 For each log held out: a GP (``--inducing`` points, ``--steps`` Adam steps) is trained on the
-others' pairs (festgp.gp.data.pairs_from_logs against the physics of ``--params``) and scored
+others' pairs (festgp.gp.data.train_from_logs against the physics of ``--params``) and scored
 on the held-out pairs: explained variance 1 - mean((y - mean)^2) / var(y) per output (dv_y,
 dr), next to the same score on its own training pairs. A high training score with a low
 held-out one means the residual is a function of the features that the GP does not carry over
@@ -23,17 +23,18 @@ from pathlib import Path
 
 import numpy as np
 
-from festgp.gp import TrainConfig, predict, train_gp
-from festgp.gp.data import pairs_from_logs
+from festgp.gp import TrainConfig, predict
+from festgp.gp.data import TrainingData, pairs_from_logs, train_from_logs
 from festgp.gp.features import DEFAULT_FEATURES, FeatureSet
 from festgp.logs import load_dataset
+from festgp.logs.arrays import from_dataset
 from festgp.physics.params import load_car
-from festgp.sysid.data import from_dataset
 
 FEATURE_SETS = {
     "base": DEFAULT_FEATURES,
-    "+ddelta": FeatureSet(names=(*DEFAULT_FEATURES.names, "ddelta"), version="experiment"),
+    "+ddelta": FeatureSet(names=(*DEFAULT_FEATURES.names, "ddelta")),
 }
+RATE_HZ, STEP_S = 20.0, 0.1
 
 
 def _explained(gp, x, y) -> list[float]:
@@ -52,19 +53,18 @@ def main() -> None:
     if len(args.logs) < 2:
         raise SystemExit("need at least 2 logs (run `festgp ablation` first or pass --logs)")
     params = (load_car(args.params) if args.params else load_car()).params
-    datasets = [load_dataset(p) for p in args.logs]
+    datasets = [load_dataset(p, RATE_HZ) for p in args.logs]
     cfg = TrainConfig(n_inducing=args.inducing, steps=args.steps, eval_every=100, seed=0)
     rows = []
     for ref in ("slam", "ground_truth"):
         logs = [from_dataset(d, reference=ref) for d in datasets]
         for name, fs in FEATURE_SETS.items():
-            pairs = [pairs_from_logs([log], params, fs) for log in logs]
-            for held in range(len(pairs)):
-                train = [p for i, p in enumerate(pairs) if i != held]
-                x = np.concatenate([p.x for p in train])
-                y = np.concatenate([p.y for p in train])
-                gp = train_gp(x, y, features=fs, config=cfg).predictor
-                test = pairs[held]
+            data = TrainingData(ref, RATE_HZ, STEP_S, fs.names)
+            for held in range(len(logs)):
+                train = [log for i, log in enumerate(logs) if i != held]
+                res, report = train_from_logs(train, params, data, cfg)
+                gp, x, y = res.predictor, report.pairs.x, report.pairs.y
+                test = pairs_from_logs([logs[held]], params, fs, step_s=STEP_S)
                 row = {
                     "reference": ref,
                     "features": name,

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from festgp.gp import FeatureSet, TrainConfig, train_gp
-from festgp.gp.data import TRAINING_PRESETS, pairs_from_logs, training_logs
+from festgp.gp import TrainConfig
+from festgp.gp.data import TRAINING_PRESETS, TrainingData, train_from_logs
 from festgp.logs import load_dataset
 from festgp.logs import topics as T
 from festgp.logs.smoother import smooth_dataset, smooth_log
@@ -29,15 +29,14 @@ from festgp.physics.params import load_car
 from festgp.sim.validation import validate_bag
 
 BASE = ("vx", "vy", "r", "delta", "a")
-_SLAM, _SHORT = TRAINING_PRESETS["slam-10Hz"], TRAINING_PRESETS["smoothed-0.02s+ddelta"]
 VARIANTS = {
-    # name: (reference, grid Hz, pair step s, features); the presets in use first
-    "slam-10Hz": (_SLAM.reference, _SLAM.rate_hz, _SLAM.step_s, _SLAM.features),
-    "smoothed-0.1s": ("smoothed", 20.0, 0.1, BASE),
-    "smoothed-0.05s": ("smoothed", 20.0, 0.05, BASE),
-    "smoothed-0.02s": ("smoothed", 50.0, 0.02, BASE),
-    "smoothed-0.02s+ddelta": (_SHORT.reference, _SHORT.rate_hz, _SHORT.step_s, _SHORT.features),
-    "truth-0.02s+ddelta": ("ground_truth", 50.0, 0.02, (*BASE, "ddelta")),  # simulator only
+    # name: how the pairs are formed (reference, grid Hz, pair step s, features); presets first
+    "slam-10Hz": TRAINING_PRESETS["slam-10Hz"],
+    "smoothed-0.1s": TrainingData("smoothed", 20.0, 0.1, BASE),
+    "smoothed-0.05s": TrainingData("smoothed", 20.0, 0.05, BASE),
+    "smoothed-0.02s": TrainingData("smoothed", 50.0, 0.02, BASE),
+    "smoothed-0.02s+ddelta": TRAINING_PRESETS["smoothed-0.02s+ddelta"],
+    "truth-0.02s+ddelta": TrainingData("ground_truth", 50.0, 0.02, (*BASE, "ddelta")),  # sim only
 }
 
 
@@ -86,15 +85,11 @@ def main(argv=None) -> dict:
     print("smoother vs truth (training bags):", json.dumps(results["smoother"]), flush=True)
     rows = {}
     for name in a.variants:
-        ref, hz, step, names = VARIANTS[name]
         t0 = time.perf_counter()
-        feats = FeatureSet(names=names)
-        pairs = pairs_from_logs(training_logs(bags, ref, hz), params, feats, step_s=step)
-        res = train_gp(
-            pairs.x, pairs.y, features=feats,
-            config=TrainConfig(n_inducing=a.inducing, steps=a.steps),
-        )  # fmt: skip
+        config = TrainConfig(n_inducing=a.inducing, steps=a.steps)
+        res, report = train_from_logs(bags, params, VARIANTS[name], config)
         seconds = time.perf_counter() - t0
+        pairs = report.pairs
         row = {"pairs": len(pairs), "seconds": seconds}
         for against in ("slam", "ground_truth"):
             acc = []

@@ -29,12 +29,11 @@ import numpy as np
 from festgp.ablation.bounds import SPEEDS_MPS, lap_bounds, mpc_config
 from festgp.ablation.pipeline import Setting
 from festgp.control.speed import SpeedTarget
+from festgp.factory import make_plant
 from festgp.mpc.config import speed_limit_mps
 from festgp.mpc.reference import controller_path, target_car
 from festgp.physics.params import load_car
-from festgp.sim.config import load_plant_config
 from festgp.sim.limits import SteadyStateSolver, ceiling_profile, grip_fraction
-from festgp.sim.plant import DoubleTrackPlant
 from festgp.track import load_track
 
 RUN = re.compile(
@@ -125,9 +124,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
-    config = load_plant_config(args.plant)
-    nominal = load_car(config.car_path())
-    plant = DoubleTrackPlant(config, nominal)
+    plant = make_plant(args.plant)
+    config = plant.config
     fitted = args.ablation / "fit" / "vehicle.yaml" if args.ablation else None
     car_file = fitted if fitted and fitted.exists() else config.car_path()
     car_params = load_car(car_file).params

@@ -27,8 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from festgp.control.speed import qss_reference
-from festgp.factory import make_plant
-from festgp.mpc.controller import MPCController
+from festgp.factory import make_controller, make_plant
 from festgp.physics.params import load_car
 from festgp.study import drive
 from festgp.track import load_track
@@ -73,7 +72,7 @@ def main() -> None:
         qss = qss_reference(track, params)
         model = params if args.vehicle is None else load_car(args.vehicle).params
         delay = {**args.mpc.get("delay", {}), **options["delay"]}  # --mpc's delay keys stay
-        ctrl = MPCController(model, **{**args.mpc, "delay": delay})
+        ctrl = make_controller("mpc", model, **{**args.mpc, "delay": delay})
         s, res = drive(track, ctrl, plant, args.laps, qss, seed=seed)
         target_lap = profile_lap_time(ctrl.track, ctrl.speed.v_ref)  # the path it follows
         # The QSS lap of the path the MPC follows: the centre line's, or a racing line's.

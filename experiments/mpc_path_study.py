@@ -29,8 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from festgp.control.speed import qss_reference
-from festgp.factory import make_plant
-from festgp.mpc.controller import MPCController
+from festgp.factory import make_controller, make_plant
 from festgp.physics.params import load_car
 from festgp.sim.metrics import Footprint, cone_clearances
 from festgp.stats import percentiles
@@ -79,16 +78,15 @@ def main() -> None:
     params = plant.car.params
     qss = qss_reference(track, params)
     model = params if args.vehicle is None else load_car(args.vehicle).params
-    ctrl = MPCController(model, **args.mpc)
+    ctrl = make_controller("mpc", model, **args.mpc)
     steps = []  # (feedback solve ms, active-set changes or -1 when the QP was solved)
-    solve = ctrl.solver.solve
 
-    def recorded(*a, **kw):
-        res = solve(*a, **kw)
-        steps.append((res.solve_ms, int(res.stats.get("advanced_step_changes", -1))))
-        return res
+    def recorded(event):
+        if event.kind == "solve":
+            res = event.result
+            steps.append((res.solve_ms, int(res.stats.get("advanced_step_changes", -1))))
 
-    ctrl.solver.solve = recorded
+    ctrl.solver.add_observer(recorded)
     s, res = drive(track, ctrl, plant, args.laps, qss, seed=args.seed)
     path = ctrl.track
     proj = [path.project(xy) for xy in res.body[:, :2]]

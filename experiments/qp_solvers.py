@@ -25,8 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from festgp.control.speed import qss_reference
-from festgp.factory import make_plant
-from festgp.mpc.controller import MPCController
+from festgp.factory import make_controller, make_plant
 from festgp.mpc.problem import IA, IDELTA, NW, NZ
 from festgp.stats import percentiles
 from festgp.study import drive, record_qps
@@ -241,7 +240,7 @@ def main() -> None:
         raise SystemExit(f"{FSG} not found: this study needs ../shared")
     track = load_track(FSG)
     plant = make_plant(track=track)
-    mpc = MPCController(plant.car.params)
+    mpc = make_controller("mpc", plant.car.params)
     qps = record_qps(mpc)
     drive(track, mpc, plant, args.laps, qss_reference(track, plant.car.params))
     st = mpc.solver.structure

@@ -6,9 +6,9 @@ factorisations and the MPC's QPs all need double precision.
 
 import os
 
-# One OpenBLAS thread: the control loop is single-threaded, and on a 2-core machine under load
-# OpenBLAS's worker threads turned 0.06 ms triangular solves into 8-12 ms (measured by the GP
-# work). Effective when festgp is imported before numpy; the Makefile and CI set it too.
+# One OpenBLAS thread: the control loop is single-threaded, and OpenBLAS's worker threads cost
+# more in hand-off than the small triangular solves they would share (festgp.gp.linalg).
+# Effective when festgp is imported before numpy; the Makefile and CI set it too.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import jax

@@ -1,12 +1,32 @@
 """The ``festgp`` command line (typer). Verbs are thin wrappers over library functions."""
 
+# ruff: noqa: E402  (the interrupt handler below is installed before the imports that load JAX)
+
 from __future__ import annotations
 
+import os
+import signal
+import sys
 from pathlib import Path
+
+
+def _interrupted_while_loading(signum, frame) -> None:
+    """Before main() runs (the imports below load JAX, seconds): nothing is written yet, so an
+    interrupt ends the process at once with one line."""
+    os.write(2, f"festgp: interrupted ({signal.Signals(signum).name}) while starting\n".encode())
+    os._exit(128 + signum)
+
+
+if __name__ == "__main__" or Path(sys.argv[0]).name == "festgp":  # the command, not an import
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(_sig) is not signal.SIG_IGN:
+            signal.signal(_sig, _interrupted_while_loading)
 
 import typer
 
+from festgp import cli_checks as chk
 from festgp.errors import FestgpError
+from festgp.mpc.choices import DelayMode
 
 app = typer.Typer(
     help="festgp: learning-based MPC for the FEST18 Formula Student driverless car.",
@@ -24,6 +44,7 @@ def demo(
     car: Path = CAR_OPTION,
 ) -> None:
     """Run the main job on the bundled defaults (tyre fit from rig data, constant-steer test)."""
+    chk.check_folder_output(out, car)
     from festgp.demo import run_demo
 
     run_demo(out, car)
@@ -39,6 +60,8 @@ def constant_steer_cmd(
     car: Path = CAR_OPTION,
 ) -> None:
     """Constant-steer test (ISO 4138) on the dynamic bicycle: the understeer characteristic."""
+    chk.check_constant_steer(steer_deg, v_min, v_max, n)
+    chk.check_folder_output(out, car)
     from festgp.demo import constant_steer_report
 
     constant_steer_report(out, car, steer_deg, v_min, v_max, n)
@@ -52,6 +75,8 @@ def tyre_fit_cmd(
     out: Path = typer.Option(Path("out/tyre_fit"), help="folder for the plot and the .tir"),
 ) -> None:
     """Fit the MF 5.2 lateral coefficients to tyre-test-rig data; writes a .tir and a plot."""
+    chk.check_tyre_fit(rig, pressure_kpa, fz0)
+    chk.check_folder_output(out)
     from festgp.demo import tyre_fit_report
 
     tyre_fit_report(rig, out, pressure_kpa, fz0)
@@ -69,7 +94,7 @@ def sim(
     seed: int = typer.Option(0, help="sensor-noise seed"),
     caution: float = typer.Option(None, help="speed caution factor of the baselines (0..1)"),
     mpc_config: Path = typer.Option(None, help="MPC YAML (default data/mpc/default.yaml)"),
-    delay: str = typer.Option(None, help="MPC delay handling: predict | nth-command | none"),
+    delay: DelayMode = typer.Option(None, help="MPC delay handling"),
     mapping: bool = typer.Option(False, help="MPC mapping lap: only 15 m of path known"),
     gp: Path = typer.Option(None, help="GP file for gp-mpc / gp-mean-mpc (festgp gp train)"),
     controller_car: Path = typer.Option(
@@ -77,6 +102,18 @@ def sim(
     ),
 ) -> None:
     """Closed-loop simulation: writes the bag, summary.json and plots to OUT."""
+    chk.check_sim(
+        track=track,
+        controller=controller,
+        plant=plant,
+        out=out,
+        caution=caution,
+        mpc_config=mpc_config,
+        delay=delay,
+        mapping=mapping,
+        gp=gp,
+        controller_car=controller_car,
+    )
     import json
 
     from festgp.session import simulate
@@ -127,14 +164,24 @@ def validate(
     car: Path = CAR_OPTION,
 ) -> None:
     """Model validation: kinematic and dynamic models against a logged run (0.5/1/2 s RMSE)."""
+    chk.check_validate(bag, out or bag.parent / "validation", car)
+    from festgp.logs.bag import recorder_status
+    from festgp.outputs import output_dir
     from festgp.physics.params import DEFAULT_CAR_FILE, load_car
     from festgp.sim.validation import validate_bag
 
+    status, why = recorder_status(bag)
+    if status == "aborted":
+        typer.secho(
+            f"note: {bag} is the bag of an aborted run ({why}); validating what it recorded",
+            fg=typer.colors.YELLOW,
+            err=True,
+        )
     report = validate_bag(bag, load_car(car or DEFAULT_CAR_FILE).params)
     folder = out or bag.parent / "validation"
-    folder.mkdir(parents=True, exist_ok=True)
-    report.to_json(folder / "validation.json")
-    report.plot(folder)
+    with output_dir(folder, inputs=(bag,), merge=True) as work:  # in place when all is written
+        report.to_json(work / "validation.json")
+        report.plot(work)
     typer.echo(report.table())
     typer.echo(f"written {folder}")
 
@@ -149,6 +196,9 @@ def replay(
     car: Path = CAR_OPTION,
 ) -> None:
     """Bag replay: the car's control loop on a recorded run; writes OUT and prints a summary."""
+    chk.check_replay(
+        bag=bag, out=out, track=track, controller=controller, mpc_config=mpc_config, car=car
+    )
     import json
 
     from rich.progress import Progress
@@ -156,13 +206,17 @@ def replay(
     from festgp.can.rack import RackMap
     from festgp.factory import make_controller
     from festgp.onboard.loop import ControlLoop
-    from festgp.onboard.replay import replay_bag
+    from festgp.onboard.replay import check_replay_output, replay_bag
+    from festgp.outputs import deferred_signals
     from festgp.physics.params import DEFAULT_CAR_FILE, load_car
     from festgp.track import load_track
 
+    if out is not None:  # before anything is built: OUT must not be (in) BAG, nor hold it
+        check_replay_output(bag, out)
     car_obj = load_car(car or DEFAULT_CAR_FILE)
-    options = {"config": str(mpc_config)} if mpc_config and controller == "mpc" else {}
-    ctrl = make_controller(controller, car_obj.params, **options)
+    options = {"config": str(mpc_config)} if mpc_config else {}  # an MPC (cli_checks)
+    with deferred_signals():  # jit / numba compilation: an interrupt is raised once built
+        ctrl = make_controller(controller, car_obj.params, **options)
     loop = ControlLoop(ctrl, car_obj, track=load_track(track))
     rack = RackMap.from_car(car_obj)
     with Progress(transient=True) as bar:
@@ -190,8 +244,12 @@ def fit(
     ),
 ) -> None:
     """Fit I_z, tyre stiffnesses and the steering offset/gain to logged laps (gradient descent)."""
+    chk.check_fit(
+        bags=bag, out=out, car=car, horizon_s=horizon_s, adam_steps=adam_steps, reference=reference
+    )
     from rich.progress import Progress
 
+    from festgp.outputs import output_file
     from festgp.physics.params import DEFAULT_CAR_FILE
     from festgp.sysid.fit import FitOptions, fit_logs
 
@@ -207,8 +265,8 @@ def fit(
                 task, completed=step, description=f"fit: train {tr:.4g} val {va:.4g}"
             ),
         )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    res.write_yaml(out)
+    with output_file(out, inputs=bag) as tmp:  # replaces OUT only once written and checked
+        res.write_yaml(tmp)
     typer.echo(res.table())
     typer.echo(f"written {out}")
 
@@ -234,35 +292,39 @@ def gp_train(
     ),
 ) -> None:
     """Train the GP residual of the v_y and r dynamics on logged laps."""
+    chk.check_gp_train(
+        bags=bag,
+        out=out,
+        car=car,
+        inducing=inducing,
+        steps=steps,
+        reference=reference,
+        rate=rate,
+        step=step,
+        features=features,
+    )
     from rich.progress import Progress
 
-    from festgp.gp import FeatureSet, TrainConfig, save_gp, train_gp
-    from festgp.gp.data import pairs_from_logs, training_logs
-    from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+    from festgp.gp import TrainConfig, save_gp
+    from festgp.gp.data import TrainingData, train_from_logs
+    from festgp.outputs import output_file
+    from festgp.physics.params import DEFAULT_CAR_FILE
 
-    params = load_car(car or DEFAULT_CAR_FILE).params
-    feature_set = FeatureSet(names=tuple(f.strip() for f in features.split(",") if f.strip()))
-    logs = training_logs(bag, reference, rate)
-    pairs = pairs_from_logs(logs, params, feature_set, step_s=step)
-    typer.echo(f"{len(pairs)} training pairs from {len(bag)} log(s); dropped {pairs.dropped}")
+    data = TrainingData(reference, rate, step, chk.feature_names(features))
     with Progress(transient=True) as bar:
         task = bar.add_task("GP training", total=steps)
-        res = train_gp(
-            pairs.x,
-            pairs.y,
-            features=feature_set,
-            config=TrainConfig(n_inducing=inducing, steps=steps),
+        res, report = train_from_logs(
+            bag,
+            car or DEFAULT_CAR_FILE,
+            data,
+            TrainConfig(n_inducing=inducing, steps=steps),
             progress=lambda k, *a: bar.update(task, completed=k),
-            provenance={
-                "logs": [str(b) for b in bag],
-                "physics": str(car or DEFAULT_CAR_FILE),
-                "reference": reference,
-                "rate_hz": rate,
-                "step_s": step,
-            },
         )
-    path = save_gp(out, res.predictor, res.metadata())
-    typer.echo(f"written {path}")
+    pairs = report.pairs
+    typer.echo(f"{len(pairs)} training pairs from {len(bag)} log(s); dropped {pairs.dropped}")
+    with output_file(out, inputs=bag) as tmp:
+        save_gp(tmp, res.predictor, res.metadata())
+    typer.echo(f"written {out}")
 
 
 @app.command()
@@ -273,6 +335,7 @@ def ablation(
     workers: int = typer.Option(None, help="local worker processes (default: CPU count)"),
 ) -> None:
     """The ablation: record, fit, GP, tune, race (physics MPC vs GP-MPC); prints the table."""
+    chk.check_ablation(out, workers)
     from festgp.ablation import load_ablation_config, run_ablation
 
     summary = run_ablation(
@@ -282,12 +345,51 @@ def ablation(
 
 
 def main() -> None:
-    """Console entry point: festgp errors become one clear line and exit code 2."""
+    """Console entry point: festgp errors become one clear line and exit code 2; SIGINT and
+    SIGTERM end through the same clean path (bags finalised, outputs left as they were,
+    festgp.outputs) with one line and exit code 130 / 143."""
+    from festgp.outputs import install_interrupt_handlers, last_interrupt
+
+    install_interrupt_handlers()
     try:
         app()
     except FestgpError as exc:
-        typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+        note = _outcome(exc)
+        typer.secho(f"error: {exc}" + (f" ({note})" if note else ""), fg=typer.colors.RED, err=True)
         raise SystemExit(2) from None
+    except KeyboardInterrupt as exc:
+        _interrupted(exc)
+    except SystemExit as exc:  # typer turns an interrupt into exit code 130, silently
+        interrupt = last_interrupt()
+        if exc.code == 130 and interrupt is not None:
+            _interrupted(interrupt)
+        raise
+
+
+def _outcome(exc: BaseException) -> str:
+    from festgp.outputs import outcome_note
+
+    return outcome_note(exc)
+
+
+def _interrupted(exc: BaseException) -> None:
+    """One line on stderr, then exit 128 + signal."""
+    from festgp.outputs import describe, exit_code
+
+    note = _outcome(exc)
+    typer.secho(f"festgp: {describe(exc)}" + (f"; {note}" if note else ""), err=True)
+    _exit_now(exit_code(exc))
+
+
+def _exit_now(code: int) -> None:
+    """Exit without the interpreter's teardown: an interrupt can leave compiled extensions (XLA,
+    numba/LLVM) mid-operation, and finalising them then may crash. Outputs are closed by now."""
+    import os
+    import sys
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":

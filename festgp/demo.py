@@ -11,6 +11,11 @@
 4. Learning: the small ablation (``data/ablation/small.yaml``): training laps -> physics fit ->
    GP residual -> caution tuning -> races of physics MPC, GP-mean MPC and GP-MPC on a track and
    plant variants not used for training; the table is printed (out/ablation/).
+
+Each part writes its files beside the output folder and moves them in when it is done
+(:func:`festgp.outputs.output_dir`); the runs and the ablation keep their own folders the same way
+(:mod:`festgp.session`, :mod:`festgp.ablation.pipeline`), so a failed or interrupted demo leaves
+the previous results in place.
 """
 
 from __future__ import annotations
@@ -24,8 +29,20 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from festgp.mpc.status import Event
+from festgp.outputs import output_dir, output_file
+from festgp.physics.dynamic import understeer_gradient
+from festgp.physics.maneuvers import constant_steer, plot_constant_steer
 from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+from festgp.physics.tir import write_tir
 from festgp.physics.tyre import HOOSIER_R25B_8PSI, HOOSIER_R25B_12PSI
+from festgp.physics.tyre_fit import fit_mf52, plot_fit, select_tests
+from festgp.physics.tyre_rig import (
+    generate_rig_data,
+    read_rig,
+    split_tests,
+    write_rig_csv,
+)
 
 console = Console()
 
@@ -35,18 +52,16 @@ REFERENCE_8PSI = HOOSIER_R25B_8PSI
 
 def reference_rig_data(seed: int = 0):
     """Rig data at 12 psi (83 kPa) and 8 psi (55 kPa), five loads, in the TTC layout."""
-    from festgp.physics.tyre_rig import generate_rig_data
-
     return generate_rig_data({83: REFERENCE_12PSI, 55: REFERENCE_8PSI}, seed=seed)
 
 
 def tyre_fit_report(rig: Path, out: Path, pressure_kpa: float = 83.0, fz0: float = 667.0):
     """Read, split, select, fit, plot and write a .tir; prints the fit table."""
-    from festgp.physics.tir import write_tir
-    from festgp.physics.tyre_fit import fit_mf52, plot_fit, select_tests
-    from festgp.physics.tyre_rig import read_rig, split_tests
+    with output_dir(out, inputs=(rig,), merge=True) as work:
+        return _tyre_fit(rig, out, work, pressure_kpa, fz0)
 
-    out.mkdir(parents=True, exist_ok=True)
+
+def _tyre_fit(rig: Path, out: Path, work: Path, pressure_kpa: float, fz0: float):
     data = read_rig(rig)
     tests = split_tests(data)
     chosen = select_tests(tests, pressure_kpa=pressure_kpa)
@@ -56,9 +71,9 @@ def tyre_fit_report(rig: Path, out: Path, pressure_kpa: float = 83.0, fz0: float
     )
     result = fit_mf52(chosen, fz0_n=fz0)
     console.print(result.report())
-    plot = plot_fit(chosen, result, out / "tyre_fit.png")
-    tir = write_tir(out / "tyre_fit.tir", result.tyre, fitted_from=str(rig))
-    console.print(f"  plot: {plot}\n  tir:  {tir}")
+    plot_fit(chosen, result, work / "tyre_fit.png")
+    write_tir(work / "tyre_fit.tir", result.tyre, fitted_from=str(rig))
+    console.print(f"  plot: {out / 'tyre_fit.png'}\n  tir:  {out / 'tyre_fit.tir'}")
     return result
 
 
@@ -66,10 +81,11 @@ def constant_steer_report(
     out: Path, car_file: Path | None, steer_deg: float, v_min: float, v_max: float, n: int
 ):
     """Constant-steer test, table and plot; returns the result."""
-    from festgp.physics.dynamic import understeer_gradient
-    from festgp.physics.maneuvers import constant_steer, plot_constant_steer
+    with output_dir(out, merge=True) as work:
+        return _constant_steer(out, work, car_file, steer_deg, v_min, v_max, n)
 
-    out.mkdir(parents=True, exist_ok=True)
+
+def _constant_steer(out, work, car_file, steer_deg, v_min, v_max, n):
     params = load_car(car_file or DEFAULT_CAR_FILE).params
     speeds = np.linspace(v_min, v_max, n)
     t0 = time.perf_counter()
@@ -110,9 +126,9 @@ def constant_steer_report(
         f"downforce).\n  The understeer angle follows K a_y at small a_y and departs from it as the"
         f" tyres saturate.  ({wall:.1f} s incl. compile)"
     )
-    plot = plot_constant_steer(res, out / "constant_steer.png", k_at)
-    console.print(f"  plot: {plot}")
-    (out / "constant_steer.json").write_text(json.dumps(res.rows(), indent=1))
+    plot_constant_steer(res, work / "constant_steer.png", k_at)
+    console.print(f"  plot: {out / 'constant_steer.png'}")
+    (work / "constant_steer.json").write_text(json.dumps(res.rows(), indent=1))
     return res
 
 
@@ -123,7 +139,7 @@ def closed_loop_report(
     controllers: tuple[str, ...] = ("pure-pursuit", "mpc"),
 ):
     """Each controller on the simulated FEST18 (realistic plant); one lap table side by side."""
-    from festgp.session import simulate
+    from festgp.session import simulate  # lazy: CLI start-up (tyre-fit needs no simulator)
 
     results = {}
     for name in controllers:
@@ -158,7 +174,7 @@ def closed_loop_report(
         stats = s.get("controller_stats")
         if stats:
             ev = stats["events"]
-            fallbacks = ev.get("fallback_shift", 0) + ev.get("fallback_brake", 0)
+            fallbacks = ev.get(Event.FALLBACK_SHIFT, 0) + ev.get(Event.FALLBACK_BRAKE, 0)
             console.print(
                 f"    QP iterations median {stats['qp_iterations'].get('median', 0):.0f}, "
                 f"p99 {stats['qp_iterations'].get('p99', 0):.0f}; fallbacks {fallbacks} of "
@@ -170,13 +186,12 @@ def closed_loop_report(
 
 def run_demo(out: Path, car_file: Path | None = None) -> None:
     """Everything ``make demo`` shows."""
-    from festgp.physics.tyre_rig import write_rig_csv
-
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     car = load_car(car_file or DEFAULT_CAR_FILE)
     console.rule(f"[bold]festgp demo: {car.name}")
-    rig = write_rig_csv(out / "rig_generated.csv", reference_rig_data(seed=0))
+    rig = out / "rig_generated.csv"
+    with output_file(rig) as tmp:
+        write_rig_csv(tmp, reference_rig_data(seed=0))
     result = tyre_fit_report(rig, out)
     truth = REFERENCE_12PSI
     for fz in (300.0, 667.0, 1000.0):
@@ -204,7 +219,7 @@ def run_demo(out: Path, car_file: Path | None = None) -> None:
     console.rule("closed loop")
     closed_loop_report(out / "sim")
     console.rule("learning: the small ablation")
-    from festgp.ablation import load_ablation_config, run_ablation
+    from festgp.ablation import load_ablation_config, run_ablation  # lazy: CLI start-up
 
     run_ablation(load_ablation_config("small"), out / "ablation", progress=True)
     console.rule("done")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from festgp.control.base import Controller
 from festgp.control.baselines import BASELINES
 from festgp.gp.io import load_gp
 from festgp.mpc.adapt import AdaptConfig, OnlineAdapter
@@ -55,8 +56,16 @@ CONTROLLERS.update(
 )
 
 
-def make_controller(name: str, params, **options):
-    """A controller by its CLI name, e.g. ``pure-pursuit``, ``stanley``."""
+MPC_CONTROLLERS = frozenset(CONTROLLERS) - frozenset(BASELINES)
+"""Controllers built on :class:`MPCController`: they take its options (``config``, ``delay``,
+``mapping``, ``rate_hz``, ...)."""
+
+GP_CONTROLLERS = frozenset(("gp-mpc", "gp-mpc-online", "gp-mean-mpc"))
+"""Controllers that need a GP (``gp=``: a file or a Predictor)."""
+
+
+def make_controller(name: str, params, **options) -> Controller:
+    """A controller by its CLI name, e.g. ``pure-pursuit``, ``stanley``, ``mpc``."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; choose one of {sorted(CONTROLLERS)}")
     return CONTROLLERS[name](params, **options)

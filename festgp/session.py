@@ -1,7 +1,11 @@
 """One simulated run end to end: plant, controller, bag, summary.json and plots in a folder.
 
-This is what ``festgp sim`` and ``make demo`` call. The bag is always finalised, also when the run
-fails half-way (the recorder's context manager), so what was driven stays readable.
+This is what ``festgp sim`` and ``make demo`` call. The run writes into a temporary sibling of its
+folder that replaces the folder only when the run succeeds (:func:`festgp.outputs.output_dir`): a
+run that fails or is interrupted leaves the previous results as they were and its own beside them
+in ``<out>.partial/``. The bag is always finalised, also when the run fails half-way (the
+recorder's context manager), so what was driven stays readable; an interrupted run's bag and
+``summary.json`` say ``aborted``.
 """
 
 from __future__ import annotations
@@ -15,12 +19,17 @@ from pathlib import Path
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from festgp.control.speed import qss_reference
+from festgp.errors import LogFileError
 from festgp.factory import make_controller, make_plant
 from festgp.logs import BagRecorder
+from festgp.outputs import check_output, deferred_signals, describe, output_dir
 from festgp.physics.params import load_car
 from festgp.sim.plots import plot_grip_map, plot_run
 from festgp.sim.runner import GT_EXTRAS, RunResult, run_closed_loop, write_summary
 from festgp.track import load_track
+
+OUTPUTS = ("bag", "summary.json", "run.png", "grip_map.png", "validation*")
+"""What a run folder holds (``validation*``: reports on its bag, e.g. ``festgp validate``'s)."""
 
 
 def simulate(
@@ -40,15 +49,23 @@ def simulate(
     """Drive ``laps`` laps and write ``out/`` (bag/, summary.json, run.png).
 
     ``controller_car``: the vehicle YAML the controller's model uses (e.g. a fitted one from
-    ``festgp fit``); default the plant's own car file (the nominal parameters).
+    ``festgp fit``); default the plant's own car file (the nominal parameters). ``out`` is
+    replaced only when the run succeeds (module docstring); without ``overwrite`` an existing
+    bag there is an error. Building the controller (jit and numba compilation) runs with SIGINT
+    and SIGTERM deferred (:func:`festgp.outputs.deferred_signals`): an interrupt there is raised
+    once it is built.
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output(out, known=OUTPUTS)
+    if not overwrite and (out / "bag").exists():
+        raise LogFileError(
+            out / "bag", "already exists; refusing to overwrite a run log (pass overwrite=True)"
+        )
     track = load_track(track_name)
     plant = make_plant(plant_file, track)
     config = plant.config
     params = plant.car.params if controller_car is None else load_car(controller_car).params
-    controller = make_controller(controller_name, params, **(controller_options or {}))
+    with deferred_signals():
+        controller = make_controller(controller_name, params, **(controller_options or {}))
     qss = qss_reference(track, plant.car.params)
     meta = {
         "track": track_name,
@@ -60,46 +77,61 @@ def simulate(
         "plant_file": config.source,
         "plant_config": json.loads(json.dumps(dataclasses.asdict(config), default=str)),
     }
-    recorder = None
-    if record:
-        recorder = BagRecorder(
-            out / "bag", extra_state_fields=GT_EXTRAS, metadata=meta, overwrite=overwrite
-        )
-    t0 = time.perf_counter()
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("lap {task.completed:.0f}/{task.total:.0f}  sim {task.fields[sim]:.1f} s"),
-        TimeElapsedColumn(),
-        disable=not show_progress,
-    ) as bar:
-        task = bar.add_task(f"{controller_name} on {track.name}", total=laps, sim=0.0)
+    with output_dir(out, known=OUTPUTS) as work:
+        recorder = None
+        if record:
+            recorder = BagRecorder(work / "bag", extra_state_fields=GT_EXTRAS, metadata=meta)
+        t0 = time.perf_counter()
+        with Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("lap {task.completed:.0f}/{task.total:.0f}  sim {task.fields[sim]:.1f} s"),
+            TimeElapsedColumn(),
+            disable=not show_progress,
+        ) as bar:
+            task = bar.add_task(f"{controller_name} on {track.name}", total=laps, sim=0.0)
 
-        def progress(done, t):
-            bar.update(task, completed=done, sim=t)
+            def progress(done, t):
+                bar.update(task, completed=done, sim=t)
 
-        with recorder if recorder is not None else contextlib.nullcontext():
-            result = run_closed_loop(
-                track,
-                controller,
-                plant,
-                laps=laps,
-                seed=seed,
-                recorder=recorder,
-                qss_lap_time_s=qss,
-                progress=progress,
-            )
-    wall = time.perf_counter() - t0
-    result.summary["wall_time_s"] = wall
-    result.summary["real_time_factor"] = result.summary["sim_time_s"] / wall
-    result.summary["track"] = track.name
-    result.summary["plant_file"] = config.source
-    write_summary(result.summary, out)
-    # The path the controller followed (the MPC's racing line; an adapter wraps the MPC).
-    inner = getattr(controller, "controller", controller)
-    line = getattr(inner, "track", None)
-    plot_run(track, result, out / "run.png", line=None if line is track else line)
-    grip = getattr(controller, "grip", None)  # the online adapter's grip map
-    if grip is not None:  # its bins are along the controller's path
-        plot_grip_map(track if line is None else line, grip, out / "grip_map.png")
+            try:
+                with recorder if recorder is not None else contextlib.nullcontext():
+                    result = run_closed_loop(
+                        track,
+                        controller,
+                        plant,
+                        laps=laps,
+                        seed=seed,
+                        recorder=recorder,
+                        qss_lap_time_s=qss,
+                        progress=progress,
+                    )
+            except KeyboardInterrupt as exc:  # the partial run says why it ended
+                with deferred_signals():
+                    write_summary(
+                        {
+                            "aborted": describe(exc),
+                            "wall_time_s": time.perf_counter() - t0,
+                            "track": track.name,
+                            "controller": controller_name,
+                            "laps_requested": laps,
+                            "seed": seed,
+                            "plant_file": config.source,
+                        },
+                        work,
+                    )
+                raise
+        wall = time.perf_counter() - t0
+        result.summary["wall_time_s"] = wall
+        result.summary["real_time_factor"] = result.summary["sim_time_s"] / wall
+        result.summary["track"] = track.name
+        result.summary["plant_file"] = config.source
+        write_summary(result.summary, work)
+        # The path the controller followed (the MPC's racing line; an adapter wraps the MPC).
+        inner = getattr(controller, "controller", controller)
+        line = getattr(inner, "track", None)
+        plot_run(track, result, work / "run.png", line=None if line is track else line)
+        grip = getattr(controller, "grip", None)  # the online adapter's grip map
+        if grip is not None:  # its bins are along the controller's path
+            plot_grip_map(track if line is None else line, grip, work / "grip_map.png")
     return result

@@ -4,11 +4,15 @@ compare against the baselines on the same plant."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from collections import Counter
 
 import numpy as np
 
 from festgp.mpc.controller import MPCController
+from festgp.mpc.qp_backends import make_backend
+from festgp.mpc.rti import RTISolver, SolverEvent
 from festgp.sim.runner import run_closed_loop
 from festgp.stats import percentiles
 
@@ -21,68 +25,58 @@ def drive(track, controller, plant, laps: int, qss_lap_time_s: float, **kw) -> d
     return s, res
 
 
+def _rti(controller: MPCController) -> RTISolver:
+    if not isinstance(controller.solver, RTISolver):
+        raise TypeError(f"recording needs the RTI solver, not {type(controller.solver).__name__}")
+    return controller.solver
+
+
 def record_solver_calls(controller: MPCController) -> list:
-    """Wrap the controller's solver so that each call's inputs and timing are kept: ``ms`` the
-    solve, ``total_ms`` the solve plus the RTI preparation whose QP it used (the whole cost of
-    the step's optimisation, for comparisons with IPOPT)."""
+    """Keep each of the controller's solver calls (an observer on its RTI solver): the inputs,
+    ``ms`` the solve, ``total_ms`` the solve plus the RTI preparation whose QP it used (the whole
+    cost of the step's optimisation, for comparisons with IPOPT)."""
     calls = []
-    solve = controller.solver.solve
-    prepare = getattr(controller.solver, "prepare", None)
     prep_ms = {}
 
-    def recorded(zbar, wbar, pstage, x0, a_prev, params, **kw):
-        res = solve(zbar, wbar, pstage, x0, a_prev, params, **kw)
-        extra = prep_ms.get(id(kw.get("prepared")), 0.0)
-        prep_ms.clear()
-        calls.append(
-            {
-                "args": (np.array(zbar), np.array(wbar), np.array(pstage), np.array(x0), a_prev),
-                "ms": res.solve_ms,
-                "total_ms": res.solve_ms + extra,
-                "ok": res.ok,
-                "w": np.array(res.w),
-            }
-        )
-        return res
+    def observe(event: SolverEvent) -> None:
+        if event.kind == "prepare":
+            prep_ms[id(event.result)] = event.ms
+        elif event.kind == "solve":
+            inp, res = event.inputs, event.result
+            extra = prep_ms.get(id(inp["prepared"]), 0.0)
+            prep_ms.clear()
+            args = (inp["zbar"], inp["wbar"], inp["pstage"], inp["x0"])
+            calls.append(
+                {
+                    "args": (*(np.array(v) for v in args), inp["a_prev"]),
+                    "ms": res.solve_ms,
+                    "total_ms": res.solve_ms + extra,
+                    "ok": res.ok,
+                    "w": np.array(res.w),
+                }
+            )
 
-    def timed_prepare(*args, **kw):
-        t0 = time.perf_counter()
-        out = prepare(*args, **kw)
-        prep_ms[id(out)] = (time.perf_counter() - t0) * 1e3
-        return out
-
-    controller.solver.solve = recorded
-    if prepare is not None:
-        controller.solver.prepare = timed_prepare
+    _rti(controller).add_observer(observe)
     return calls
 
 
 def record_qps(controller: MPCController) -> list:
-    """Wrap the controller's QP solver so that each QP's numbers, time and iterations are kept."""
+    """Keep each QP the controller's RTI solver hands its QP solver: the numbers, time and
+    iterations."""
     qps = []
-    backend = controller.solver.qp
-    solve = backend.solve
 
-    def recorded(px, q, ax, lo, hi, time_left_s, y_warm):
-        t0 = time.perf_counter()
-        res = solve(px, q, ax, lo, hi, time_left_s, y_warm)
-        ms = (time.perf_counter() - t0) * 1e3
-        arrays = (np.array(v) for v in (px, q, ax, lo, hi))
-        qps.append({"qp": tuple(arrays), "ms": ms, "iterations": res.iterations})
-        return res
+    def observe(event: SolverEvent) -> None:
+        if event.kind == "qp":
+            arrays = (np.array(event.inputs[k]) for k in ("px", "q", "ax", "lo", "hi"))
+            qps.append({"qp": tuple(arrays), "ms": event.ms, "iterations": event.result.iterations})
 
-    backend.solve = recorded
+    _rti(controller).add_observer(observe)
     return qps
 
 
 def replay_qps(controller: MPCController, qps: list, qp_solver: str) -> dict:
     """The recorded QPs, in order, through another QP backend (OSQP warm-started with the duals
     of the previous QP, as in the loop): time and iteration distributions, status counts."""
-    import dataclasses
-    from collections import Counter
-
-    from festgp.mpc.qp_backends import make_backend
-
     cfg = dataclasses.replace(controller.config.solver, qp_solver=qp_solver)
     budget_s = cfg.time_budget_ms * 1e-3
     backend = make_backend(controller.solver.structure, cfg, budget_s)
@@ -105,7 +99,7 @@ def replay_with_ipopt(controller: MPCController, calls: list, progress=None) -> 
     """Solve the recorded problems to convergence with IPOPT (warm-started primal from the same
     guess, multipliers from its previous solve shifted): time distribution and the difference of
     the first command to the RTI one."""
-    from festgp.mpc.ipopt import IpoptSolver
+    from festgp.mpc.ipopt import IpoptSolver  # lazy: CasADi (extra "mpc"), heavy to import
 
     ip = IpoptSolver(controller.ocp, controller.params)
     ms, ok, da, dd = [], 0, [], []

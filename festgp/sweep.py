@@ -27,6 +27,7 @@ import concurrent.futures as cf
 import contextlib
 import importlib
 import json
+import logging
 import multiprocessing
 import os
 import re
@@ -39,6 +40,16 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 __all__ = ["WORKER_ENV", "Job", "JobResult", "load_results", "run_jobs", "worker_env"]
 
@@ -368,13 +379,12 @@ def _run_ray(
     """Each job as a Ray task (num_cpus=1); results are taken as they arrive (ray.wait)."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     try:
-        import ray
+        import ray  # lazy: optional dependency (extra "cluster")
     except ImportError as exc:
         raise RuntimeError(
             f"run_jobs(address={address!r}) needs Ray, which is not installed: "
             "pip install 'festgp[cluster]' (or 'ray[default]')"
         ) from exc
-    import logging
 
     rt = dict(runtime_env or {})
     rt["env_vars"] = {**env, **dict(rt.get("env_vars") or {})}
@@ -480,16 +490,6 @@ class _Progress:
     def __init__(self, total: int, done: int, enabled: bool):
         self._bar = None
         if enabled:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
             self._bar = Progress(
                 TextColumn("sweep"),
                 BarColumn(),

@@ -5,19 +5,27 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", "57")
+# pytest-xdist: each worker on its own DDS domain, so two ROS graphs never see each other.
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _WORKER.startswith("gw"):
+    os.environ["ROS_DOMAIN_ID"] = str(int(os.environ["ROS_DOMAIN_ID"]) + 1 + int(_WORKER[2:]))
+# XLA's persistent compilation cache, shared by the workers and the subprocesses the tests
+# start (a clean clone starts with it empty; it lives in the checkout, never in $HOME).
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO / ".cache" / "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 
-import jax
-import pytest
+import jax  # noqa: E402  (after the environment above)
+import pytest  # noqa: E402
 
-import festgp  # noqa: F401  (enables float64)
+import festgp  # noqa: E402, F401  (enables float64)
 
 jax.config.update("jax_enable_x64", True)
-
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
 
 
 @pytest.fixture(scope="session")

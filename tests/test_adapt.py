@@ -38,6 +38,9 @@ class StubMPC:
     def step(self, est):
         return Command(float(np.sin(0.5 * est.time_s)), 0.0)
 
+    def prepare(self):
+        pass
+
     def statistics(self):
         return {"solver": "stub"}
 
@@ -116,7 +119,7 @@ def drive(adapter, estimates, sleep_s=0.0):
 def test_pairs_match_the_log_pipeline(params, small_gp):
     """The online pair of a pose interval is the one pairs_from_logs forms from the log."""
     from festgp.gp.data import pairs_from_logs
-    from festgp.sysid.data import LogArrays
+    from festgp.logs.arrays import LogArrays
 
     pred = small_gp[0]
     n = 200
@@ -272,8 +275,8 @@ def drop_gp(params, tmp_path_factory):
     """A GP trained on 2 recorded laps of the unpatched plant."""
     from festgp.gp.data import pairs_from_logs
     from festgp.logs import load_dataset
+    from festgp.logs.arrays import from_dataset
     from festgp.session import simulate
-    from festgp.sysid.data import from_dataset
 
     out = tmp_path_factory.mktemp("adapt") / "train"
     simulate(

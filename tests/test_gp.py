@@ -299,7 +299,7 @@ def test_load_rejects_other_feature_set_or_version(tmp_path, pred):
     with pytest.raises(GPError, match="not found"):
         load_gp(tmp_path / "missing.npz")
     (tmp_path / "junk.npz").write_text("not a zip")
-    with pytest.raises(GPError, match="not a GP file"):
+    with pytest.raises(GPError, match="not a festgp GP file"):
         load_gp(tmp_path / "junk.npz")
 
 

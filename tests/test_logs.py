@@ -463,7 +463,7 @@ def test_wrong_type_on_a_topic(tmp_path):
 
 
 def test_topic_table_matches_model_and_docs():
-    from festgp.physics.dynamic import STATE_NAMES
+    from festgp.physics.state import STATE_NAMES
 
     assert T.GT_STATE_FIELDS == STATE_NAMES
     text = DOCS.read_text()

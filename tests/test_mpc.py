@@ -494,7 +494,9 @@ def test_a_standing_start_keeps_its_plan(params, shared_tracks, real_plant):
     short of the car, its QPs left the track in their tail, and the launch plan was started
     over 7 times (each a QP solved in the step)."""
     fsg = load_track(shared_tracks / "fssim" / "FSG.yaml")
-    c = MPCController(params)
+    # The decisions, not the machine's speed: a loaded machine that ran a preparation over the
+    # wall-clock budget would skip that advanced step.
+    c = MPCController(params, solver={"time_budget_ms": 1e5})
     res = run_closed_loop(fsg, c, real_plant, laps=1, max_time_s=3.0)
     events = res.summary["controller_stats"]["events"]
     assert events["steps"] >= 55

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 from festgp.control.base import StateEstimate
-from festgp.mpc.calibration import SteeringCalibration
+from festgp.mpc.calibration import SteeringOffsetEstimator
 from festgp.mpc.config import Calibration, MPCConfigError
 from festgp.mpc.controller import MPCController
 
 DELAY_S = 0.2
 
 
-def _drive(cal: SteeringCalibration, gain, offset_rad, angles, v=12.0, seed=0, hold=20):
+def _drive(cal: SteeringOffsetEstimator, gain, offset_rad, angles, v=12.0, seed=0, hold=20):
     """Feed ``cal`` 20 Hz samples: each angle in ``angles`` is sent for ``hold`` steps, reaches
     the wheels DELAY_S later, and the yaw rate is the linear bicycle's steady state for the
     wheels' angle, plus noise."""
@@ -35,7 +35,7 @@ def _drive(cal: SteeringCalibration, gain, offset_rad, angles, v=12.0, seed=0, h
 def test_offset_is_recovered_from_steady_driving(params):
     """Straights and gentle curves with the wheels at 0.95 x sent + 0.4 deg: the offset comes
     out within 0.03 deg; the gain stays at the prior's 1 (estimate_gain off)."""
-    cal = SteeringCalibration(params, Calibration(mode="online"), DELAY_S)
+    cal = SteeringOffsetEstimator(params, Calibration(mode="online"), DELAY_S)
     angles = np.random.default_rng(1).uniform(-0.02, 0.02, 30)
     used = _drive(cal, 0.95, math.radians(0.4), angles)
     g, b = cal.active
@@ -45,7 +45,7 @@ def test_offset_is_recovered_from_steady_driving(params):
 
 
 def test_gain_and_offset_are_recovered_when_asked(params):
-    cal = SteeringCalibration(params, Calibration(mode="online", estimate_gain=True), DELAY_S)
+    cal = SteeringOffsetEstimator(params, Calibration(mode="online", estimate_gain=True), DELAY_S)
     angles = np.random.default_rng(2).uniform(-0.04, 0.04, 40)
     _drive(cal, 0.95, math.radians(0.4), angles, v=10.0)
     g, b = cal.active
@@ -54,7 +54,7 @@ def test_gain_and_offset_are_recovered_when_asked(params):
 
 
 def test_unsteady_steering_slow_driving_and_hard_cornering_are_not_used(params):
-    cal = SteeringCalibration(params, Calibration(mode="online"), DELAY_S)
+    cal = SteeringOffsetEstimator(params, Calibration(mode="online"), DELAY_S)
     wiggle = 0.05 * np.sin(np.arange(200))  # the angle changes every step
     assert _drive(cal, 1.0, 0.0, wiggle, hold=1) == 0
     assert _drive(cal, 1.0, 0.0, [0.0] * 5, v=3.0) == 0  # below min_speed_mps
@@ -66,18 +66,18 @@ def test_unsteady_steering_slow_driving_and_hard_cornering_are_not_used(params):
 def test_mapping_round_trips_and_uses_the_models_own_calibration(params):
     """wheels = g sent + b = g_m model + b_m: to_sent and to_model are inverse, and a model that
     already holds the true calibration sends its angle unchanged."""
-    cal = SteeringCalibration(params, Calibration(mode="fixed", gain=0.95, offset_deg=0.4), 0.2)
+    cal = SteeringOffsetEstimator(params, Calibration(mode="fixed", gain=0.95, offset_deg=0.4), 0.2)
     for x in (-0.3, 0.0, 0.12):
         assert cal.to_model(cal.to_sent(x)) == pytest.approx(x, abs=1e-15)
         assert 0.95 * cal.to_sent(x) + math.radians(0.4) == pytest.approx(x, abs=1e-15)
     st = dataclasses.replace(params.steering, gain=0.95, offset_rad=math.radians(0.4))
     knows = dataclasses.replace(params, steering=st)
-    cal2 = SteeringCalibration(knows, Calibration(mode="fixed", gain=0.95, offset_deg=0.4), 0.2)
+    cal2 = SteeringOffsetEstimator(knows, Calibration(mode="fixed", gain=0.95, offset_deg=0.4), 0.2)
     assert cal2.to_sent(0.1) == pytest.approx(0.1, abs=1e-15)
-    off = SteeringCalibration(params, Calibration(mode="off"), 0.2)
+    off = SteeringOffsetEstimator(params, Calibration(mode="off"), 0.2)
     assert off.to_sent(0.1) == 0.1 and off.to_model(0.1) == 0.1
     # no prior given: the model's own map (a fitted car's), so nothing changes until estimated
-    online = SteeringCalibration(knows, Calibration(mode="online"), 0.2)
+    online = SteeringOffsetEstimator(knows, Calibration(mode="online"), 0.2)
     assert online.active == pytest.approx((0.95, math.radians(0.4)), abs=1e-15)
     assert online.to_sent(0.1) == pytest.approx(0.1, abs=1e-15)
 

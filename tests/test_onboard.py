@@ -27,6 +27,12 @@ class FakeController:
     def reset(self, track):
         self.resets += 1
 
+    def prepare(self):
+        pass
+
+    def statistics(self):
+        return {"steps": len(self.steps)}
+
     def step(self, est):
         self.steps.append(est)
         if self.mode == "raise":

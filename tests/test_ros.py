@@ -51,6 +51,7 @@ def command_frames(bus) -> list:
 
 
 @pytest.mark.slow
+@pytest.mark.serial  # real-time deadlines: alone on the machine
 def test_sim_bridge_and_mpc_node_drive_a_lap_over_can(ctx):
     from festgp.ros.sim_bridge import SimBridgeNode
 

@@ -17,7 +17,7 @@ from festgp.sim.config import (
     ideal,
     load_plant_config,
 )
-from festgp.sim.plant import DoubleTrackPlant, PatchField
+from festgp.sim.plant import DoubleTrackPlant, PatchField, advance, init, step
 
 
 @pytest.fixture(scope="module")
@@ -154,3 +154,54 @@ def test_bad_command_is_rejected(ideal_plant):
     ideal_plant.reset(speed_mps=5.0)
     with pytest.raises(ValueError, match="bad command"):
         ideal_plant.advance(float("nan"), 0.0, 0.05)
+
+
+def test_pure_step_and_advance_agree_with_the_adapter(real_plant):
+    """advance is the scan of step; the stateful adapter is the pure functions on its system."""
+    system = real_plant.system
+    start = init(system, (1.0, 2.0, 0.3), 8.0)
+    assert start.delay.shape == (real_plant.n_delay,)
+    end, out = advance(system, start, (1.5, 0.1), 30)
+    state = start
+    for _ in range(30):
+        state, last = step(system, state, (1.5, 0.1))
+    assert out.body.shape == (30, 6) and float(out.time_s[-1]) == pytest.approx(0.03)
+    np.testing.assert_allclose(last.body, out.body[-1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(state.force_n, end.force_n, rtol=1e-12)
+    np.testing.assert_allclose(state.delay, end.delay, rtol=1e-12)
+    real_plant.reset(1.0, 2.0, 0.3, 8.0)
+    np.testing.assert_array_equal(real_plant.advance(1.5, 0.1, 0.03).body, out.body)
+    np.testing.assert_array_equal(real_plant.state.body, end.body)
+    assert float(out.body[-1, 3]) > 8.005  # it accelerates
+
+
+def test_a_plant_with_other_numbers_reuses_the_compiled_step(car):
+    """The system's numbers are traced: other car, effect magnitudes and patches (same count)
+    run on the code compiled for the first plant; another effect switch compiles anew."""
+    cfg = load_plant_config("fest18_real")
+    fx = cfg.effects
+    other = dataclasses.replace(
+        fx,
+        roll_stiffness_front_fraction=0.6,
+        drivetrain=dataclasses.replace(fx.drivetrain, time_constant_s=0.03),
+        torque_vectoring=dataclasses.replace(fx.torque_vectoring, gain_nm_per_rad=400.0),
+        steering_actuator=dataclasses.replace(fx.steering_actuator, time_constant_s=0.08),
+        steering_calibration=dataclasses.replace(fx.steering_calibration, offset_deg=-0.5),
+    )
+    chassis = dataclasses.replace(car.params.chassis, mass_kg=300.0, yaw_inertia_kgm2=130.0)
+    heavier = dataclasses.replace(car, params=dataclasses.replace(car.params, chassis=chassis))
+    patch = PatchField(jnp.array([[0.0, 0.0, 5.0, 0.5]]))
+    first = DoubleTrackPlant(cfg, car, patch)
+    second = DoubleTrackPlant(
+        dataclasses.replace(cfg, effects=other), heavier, PatchField(jnp.array([[9.0, 0, 3, 0.8]]))
+    )
+    no_aero_cfg = dataclasses.replace(cfg, effects=dataclasses.replace(fx, aero=False))
+    no_aero = DoubleTrackPlant(no_aero_cfg, car, patch)
+    sizes, outs = [], []
+    for plant in (first, second, no_aero):
+        plant.reset(speed_mps=10.0)
+        outs.append(plant.advance(1.0, 0.1, 0.037))  # a step count no other test uses
+        sizes.append(advance._cache_size())
+    assert sizes[1] == sizes[0]  # no new compilation for other numbers
+    assert sizes[2] == sizes[1] + 1  # a static switch is a new configuration
+    assert float(jnp.max(jnp.abs(outs[0].body - outs[1].body))) > 1e-4  # the numbers count

@@ -12,10 +12,10 @@ from festgp.control.baselines import PurePursuit
 from festgp.logs import BagRecorder, bag_topics, load_dataset
 from festgp.session import simulate
 from festgp.sim.config import load_plant_config
-from festgp.sim.metrics import LapCounter
 from festgp.sim.plant import DoubleTrackPlant
 from festgp.sim.runner import GT_EXTRAS, run_closed_loop
 from festgp.track import load_track
+from festgp.track.laps import LapCounter
 
 SUMMARY_KEYS = {
     "lap_times_s",
@@ -93,6 +93,12 @@ class _Garbage:
 
     def step(self, est):
         return Command(float("nan"), float("inf"))
+
+    def prepare(self):
+        pass
+
+    def statistics(self):
+        return {}
 
 
 def test_runner_never_applies_a_non_finite_command(real_plant):

@@ -178,8 +178,8 @@ def test_smoothed_velocities_beat_raw_slam_on_a_plant_log(real_bag):
     built on it have every row fresh."""
     from festgp.logs import load_dataset
     from festgp.logs import topics as T
+    from festgp.logs.arrays import from_dataset
     from festgp.logs.smoother import smooth_log
-    from festgp.sysid.data import from_dataset
 
     ds = load_dataset(real_bag, 50.0)
     v, std = smooth_log(ds)  # smoothed at 100 Hz from the bag, on the 50 Hz grid
@@ -217,3 +217,43 @@ def test_gp_train_cli_on_a_plant_log(real_bag, tmp_path):
     assert meta["reference"] == "smoothed" and meta["step_s"] == 0.02
     bad = CliRunner().invoke(app, [*args, "--features", "vx,speed"])
     assert bad.exit_code != 0 and "unknown GP features" in str(bad.exception)
+
+
+def test_validation_against_the_smoothed_reference(real_bag, params):
+    """The smoothed velocities are a reference too: the pose stays SLAM's, held, so the same
+    start times are chosen as against raw SLAM; the velocities then differ."""
+    kw = dict(horizons_s=(0.5, 1.0), steering="measured-ramp")
+    slam = validate_bag(real_bag, params, reference="slam", **kw)
+    smooth = validate_bag(real_bag, params, reference="smoothed", **kw)
+    assert smooth.reference == "smoothed" and smooth.n_starts == slam.n_starts
+    for h in (0.5, 1.0):
+        a, b = slam.rmse["dynamic"][h], smooth.rmse["dynamic"][h]
+        assert all(np.isfinite(list(b.values())))
+        assert b["vy_rmse_mps"] != a["vy_rmse_mps"]
+
+
+def test_train_from_logs_reads_bags_or_arrays(real_bag):
+    """GP training from logs is one call: from the bag folder or from arrays already read, the
+    same pairs and the same GP; the provenance names the logs, the physics and the settings."""
+    from festgp.gp import TrainConfig, predict
+    from festgp.gp.data import TrainingData, train_from_logs
+    from festgp.logs.arrays import read_logs
+    from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+
+    data = TrainingData("slam", 20.0, 0.1, ("vx", "vy", "r", "delta", "a"))
+    cfg = TrainConfig(n_inducing=8, steps=5)
+    res, report = train_from_logs([real_bag], None, data, cfg)
+    assert res.provenance == {
+        "logs": [str(real_bag)],
+        "physics": str(DEFAULT_CAR_FILE),
+        "reference": "slam",
+        "rate_hz": 20.0,
+        "step_s": 0.1,
+    }
+    assert len(report.pairs) > 50 and report.pairs_s > 0 and report.train_s > 0
+    arrays = read_logs([real_bag], 20.0, reference="slam")
+    res2, report2 = train_from_logs(arrays, load_car(), data, cfg)
+    np.testing.assert_array_equal(report2.pairs.x, report.pairs.x)
+    np.testing.assert_array_equal(report2.pairs.y, report.pairs.y)
+    x = report.pairs.x[:10]
+    np.testing.assert_array_equal(predict(res2.predictor, x)[0], predict(res.predictor, x)[0])

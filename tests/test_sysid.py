@@ -5,25 +5,22 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import yaml
 
+from festgp.errors import LogFileError
 from festgp.logs import topics as T
+from festgp.logs.arrays import LogArrays, dataset_laps, from_dataset
 from festgp.logs.dataset import LogDataset
+from festgp.physics.dynamic import dynamic_bicycle
+from festgp.physics.integrators import discretize, forced_rollout, rollout
 from festgp.physics.params import load_car
+from festgp.physics.state import IDELTA, IR, IVX
 from festgp.physics.tyre import LinearTyre
-from festgp.sysid.fit import (
-    FitOptions,
-    FitSpec,
-    LogArrays,
-    SysidError,
-    fit,
-    from_dataset,
-    lap_index,
-    make_windows,
-    split_by_lap,
-)
+from festgp.sysid.fit import FitOptions, FitSpec, SysidError, fit, make_windows, split_by_lap
+from festgp.sysid.loss import rollout_windows
 from festgp.sysid.params import LOG_SCALE, apply, get_value, locate
 from festgp.sysid.synthetic import TRUE_SCALES, TRUE_STEERING, excitation_logs, perturbed
 
@@ -252,8 +249,10 @@ def test_from_dataset_uses_sample_ages_and_steering_sources(logs):
     cmd = from_dataset(ds, steering="command", laps=np.zeros(len(ds), int))
     assert not cmd.ramp_steering and np.allclose(cmd.steer_rad, logs[0].steer_rad + 0.01)
     assert np.all(make_windows([cmd], 0.5, 0.1).ddelta == 0.0)
-    with pytest.raises(SysidError, match="no /ground_truth/state"):
+    with pytest.raises(LogFileError, match="no /ground_truth/state"):
         from_dataset(ds, reference="ground_truth")
+    assert arr.reference == "slam" and np.array_equal(arr.pose_age_s, arr.age_s[:, 0])
+    assert np.array_equal(arr.steer_rate_radps, np.zeros(len(ds))) and arr.steer_true_rad is None
 
 
 def test_lap_index_counts_start_line_crossings(track):
@@ -262,9 +261,37 @@ def test_lap_index_counts_start_line_crossings(track):
     ds = dataclasses.make_dataclass("DS", ["t", "slam_xy", "gt_state", "meta"])(
         t, track.interpolate(s).xy, None, {}
     )
-    lap = lap_index(ds, track)
+    lap = dataset_laps(ds, track)
     assert list(np.unique(lap)) == [1, 2, 3]  # starts on the line: crossing 0 at t = 0
     assert np.all(np.diff(lap) >= 0)
     crossing = np.flatnonzero(np.diff(lap))
     np.testing.assert_allclose(s[crossing + 1], [track.length, 2 * track.length], atol=1.0)
-    assert list(np.unique(lap_index(ds, None, lap_s=20.0))) == list(range(int(t[-1] // 20) + 1))
+    assert list(np.unique(dataset_laps(ds, None, lap_s=20.0))) == list(range(int(t[-1] // 20) + 1))
+
+
+def test_forced_rollout_holds_the_forced_state(params):
+    """Forcing the steering state to the values it takes anyway changes nothing; forcing it to
+    zero restarts its integration from zero before every step; the loss's windows are exactly
+    such rollouts."""
+    dt = 0.02
+    step = discretize(dynamic_bicycle, "rk4", dt, 2)
+    x0 = jnp.array([0.0, 0.0, 0.0, 10.0, 0.1, 0.2, 0.02])
+    us = jnp.column_stack([jnp.full(25, 0.5), jnp.full(25, 0.1)])
+    free = rollout(step, x0, us, params)
+    same = forced_rollout(step, x0, us, params, index=IDELTA, forced=free[:-1, IDELTA])
+    np.testing.assert_allclose(same, free, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(forced_rollout(step, x0, us, params), free)
+    held = forced_rollout(step, x0, us, params, index=IDELTA, forced=jnp.zeros(25))
+    np.testing.assert_allclose(held[1:, IDELTA], 0.1 * dt, rtol=1e-12)
+    assert not np.allclose(held[:, IR], free[:, IR])
+    v = forced_rollout(
+        step, x0, us, params, index=IDELTA, forced=jnp.zeros(25), output=lambda x: x[IVX : IR + 1]
+    )
+    np.testing.assert_array_equal(v, held[:, IVX : IR + 1])
+    w = {
+        "v0": np.asarray(x0[None, IVX : IR + 1]),
+        "steer": np.zeros((1, 26)),
+        "ddelta": np.full((1, 25), 0.1),
+        "accel": np.full((1, 25), 0.5),
+    }
+    np.testing.assert_allclose(rollout_windows(params, w, dt, 2)[0], v, rtol=0, atol=1e-12)

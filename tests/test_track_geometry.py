@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from festgp.errors import InputFileError, TrackFileError
-from festgp.track.geometry import Track, find_crossings, wrap_angle
+from festgp.track.geometry import Track, wrap_angle
+from festgp.track.polyline import find_crossings
 
 
 def circle_points(radius, n=200, ccw=True):

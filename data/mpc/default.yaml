@@ -1,4 +1,6 @@
 # festgp NMPC, physics only (issue 4). Every key is optional; see festgp/mpc/config.py.
+# These values are MPCConfig()'s defaults (tests/test_config_defaults.py holds them equal): an
+# MPC file of your own (--mpc-config FILE) needs only the keys it changes.
 # Horizon and inputs as the thesis's NMPC (5.2.3): N = 40 stages of 50 ms, inputs acceleration and
 # steering rate. RK4 with 2 substeps (25 ms) is stable down to the kinematic blend (tested).
 model: dynamic

@@ -1,4 +1,4 @@
-"""The ablation study (issue 5): from a clean start, record training laps, fit the physics, train
+"""The ablation study: from a clean start, record training laps, fit the physics, train
 the GP, and race physics-only MPC, GP-mean MPC and GP-MPC with tightening on tracks and plant
 variants not used for training. ``festgp ablation --out DIR`` and ``experiments/ablation.py``."""
 

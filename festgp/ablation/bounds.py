@@ -8,8 +8,8 @@ friction circle at static tyre loads: festgp.control.speed.qss_reference):
   path (festgp.mpc.reference: racing line or centre line, acceleration bounds, speed bound); a
   controller that met its target everywhere would lap in this;
 * ``ceiling``: the same profile at caution 1 on a road whose grip is the plant's steady-state
-  cornering grip at each speed (festgp.sim.limits: 0.85-0.92 of the QSS circle for
-  ``fest18_real``): the quasi-steady best any controller following the path could do on the
+  cornering grip at each speed (festgp.sim.limits: a speed-dependent fraction of the QSS
+  circle): the quasi-steady best any controller following the path could do on the
   plant. It leaves out transients (the dead time, the steering rate limit), so it is generous.
 """
 
@@ -19,12 +19,12 @@ import numpy as np
 
 from festgp.ablation.jobs import controller_options
 from festgp.control.speed import SpeedTarget, qss_reference
+from festgp.factory import make_plant
 from festgp.mpc.config import load_mpc_config, speed_limit_mps
 from festgp.mpc.reference import controller_path, target_car
 from festgp.physics.params import load_car
 from festgp.sim.config import load_plant_config
 from festgp.sim.limits import SteadyStateSolver, ceiling_profile, grip_fraction
-from festgp.sim.plant import DoubleTrackPlant
 from festgp.track import load_track
 from festgp.track.qss import profile_lap_time
 
@@ -41,8 +41,7 @@ def mpc_config(caution: float, rules: str, margin_m: float | None = None):
 
 def plant_grip(plant: str, speeds=SPEEDS_MPS) -> list:
     """Steady-state lateral limits (festgp.sim.limits.CorneringPoint) of a plant variant."""
-    config = load_plant_config(plant)
-    solver = SteadyStateSolver(DoubleTrackPlant(config, load_car(config.car_path())))
+    solver = SteadyStateSolver(make_plant(plant))
     return [solver.limit(v) for v in speeds]
 
 

@@ -8,7 +8,8 @@ from pathlib import Path
 from festgp.ablation.jobs import RULES
 from festgp.errors import InputFileError
 from festgp.gp.features import SOURCES as GP_FEATURES
-from festgp.sysid.data import REFERENCES as GP_REFERENCES
+from festgp.logs.arrays import REFERENCES as GP_REFERENCES
+from festgp.logs.arrays import Reference
 from festgp.yamlconfig import load_config
 
 ABLATION_DIR = Path(__file__).resolve().parents[2] / "data" / "ablation"
@@ -45,14 +46,14 @@ class Fit:
 
 @dataclass(frozen=True)
 class GPTraining:
-    """GP residual training (festgp.gp.data.training_logs, pairs_from_logs): velocities from
+    """GP residual training (festgp.gp.data.train_from_logs): velocities from
     ``reference`` on a ``rate_hz`` grid, one pair every ``step_s``, GP inputs ``features``.
     The defaults are raw SLAM pairs at its 10 Hz; ``racing.yaml`` uses smoothed 20 ms pairs
-    (see festgp.gp.data for what each measured)."""
+    (festgp.gp.data describes both)."""
 
     n_inducing: int = 50
     steps: int = 300
-    reference: str = "slam"
+    reference: Reference = "slam"
     rate_hz: float = 20.0
     step_s: float = 0.1
     min_speed_mps: float = 4.0
@@ -75,7 +76,7 @@ class Race:
     equal_caution: bool = True
     # path margins (m) tuned with the caution, rules "default" only: a margin m puts the racing
     # line m inside a corner's inner cones and m + 0.5 from its outer ones and keeps the car's
-    # centre m from the cone lines (data/mpc/default.yaml: 1.2, 1.7, 1.2); empty: the MPC's own
+    # centre m from the cone lines (as in data/mpc/default.yaml); empty: the MPC's own
     margins_m: tuple[float, ...] = ()
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from festgp.session import simulate
+
 SUMMARY_KEYS = (
     "lap_times_s",
     "lap_time_ratio_to_qss",
@@ -33,8 +35,8 @@ def controller_options(
     """Options of festgp.factory.make_controller for one ablation controller.
 
     ``rules="centre"``: the caution scales the whole QSS profile (the road's grip as the model
-    has it) of the centre line, with the target-speed rules the earlier ablations were measured
-    with (circle, no speed limit row, the car's top speed) and no steering calibration layer.
+    has it) of the centre line, with the centre-line target-speed rules (circle, no speed limit
+    row, the car's top speed) and no steering calibration layer.
     ``rules="default"``: the MPC's default rules (``data/mpc/default.yaml``: racing line, g-g
     ellipse, speed limit row, 24 m/s) with the caution as the grip caution; the physics MPC then
     estimates the steering offset online, a GP controller does not (the GP learns that error
@@ -85,8 +87,6 @@ def drive(
     margin_m: float | None = None,
 ) -> dict:
     """One closed-loop run (festgp.session.simulate); the summary's key figures."""
-    from festgp.session import simulate
-
     res = simulate(
         track,
         controller,

@@ -8,6 +8,10 @@
     out/summary.json, table.md, ablation.png
                                (with the lap-time bounds of festgp.ablation.bounds)
 
+Outputs are never lost: each run folder is replaced only when its run succeeds
+(:func:`festgp.session.simulate`), the fitted YAML and the summary files are written beside their
+place and renamed into it (:mod:`festgp.outputs`), and finished jobs' results stay for ``resume``.
+
 Honesty rules: test tracks and plant variants are never used for training or tuning; each
 controller gets its best *safe* setting on the training tracks: grip caution and, with
 ``race.margins_m``, path margin (fastest with no cone, no track-limit violation and not aborted,
@@ -24,9 +28,18 @@ from typing import NamedTuple
 
 import numpy as np
 
+from festgp.ablation.bounds import lap_bounds, markdown
 from festgp.ablation.config import AblationConfig
 from festgp.ablation.jobs import drive
+from festgp.gp import TrainConfig, load_gp, save_gp
+from festgp.gp.data import TrainingData, train_from_logs
+from festgp.logs import load_dataset
+from festgp.outputs import output_file, write_text_atomic
+from festgp.physics.params import DEFAULT_CAR_FILE, load_car
+from festgp.sim.validation import validate_bag
 from festgp.stats import percentiles
+from festgp.sweep import Job, run_jobs
+from festgp.sysid.fit import FitOptions, fit_logs
 
 JOB = "festgp.ablation.jobs:drive"
 
@@ -63,8 +76,6 @@ def _say(progress, msg: str) -> None:
 
 
 def _run(jobs, out_dir: Path, address, workers, progress, resume=True) -> dict:
-    from festgp.sweep import run_jobs
-
     return run_jobs(
         jobs, workers=workers, address=address, progress=progress, out_dir=out_dir, resume=resume
     )
@@ -87,8 +98,6 @@ def _flying_ratio(r: dict) -> float:
 
 
 def record_training(cfg: AblationConfig, out: Path, address, workers, progress) -> list[str]:
-    from festgp.sweep import Job
-
     rc = cfg.recording
     jobs = [
         Job(
@@ -120,9 +129,6 @@ def record_training(cfg: AblationConfig, out: Path, address, workers, progress) 
 
 
 def fit_physics(cfg: AblationConfig, bags, out: Path, progress) -> tuple[Path, dict]:
-    from festgp.physics.params import DEFAULT_CAR_FILE
-    from festgp.sysid.fit import FitOptions, fit_logs
-
     folder = out / "fit"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "vehicle.yaml"
@@ -134,8 +140,9 @@ def fit_physics(cfg: AblationConfig, bags, out: Path, progress) -> tuple[Path, d
         horizon_s=cfg.fit.horizon_s,
         options=FitOptions(adam_steps=cfg.fit.adam_steps, lbfgs_steps=cfg.fit.lbfgs_steps),
     )
-    res.write_yaml(path)
-    (folder / "fit.txt").write_text(res.table())
+    with output_file(path) as tmp:
+        res.write_yaml(tmp)
+    write_text_atomic(folder / "fit.txt", res.table())
     _say(progress, res.table())
     info = {
         "seconds": time.perf_counter() - t0,
@@ -148,29 +155,12 @@ def fit_physics(cfg: AblationConfig, bags, out: Path, progress) -> tuple[Path, d
 
 
 def train_residual_gp(cfg: AblationConfig, bags, car_file, out: Path, progress):
-    from festgp.gp import FeatureSet, TrainConfig, save_gp, train_gp
-    from festgp.gp.data import pairs_from_logs, training_logs
-    from festgp.physics.params import load_car
-
-    t0 = time.perf_counter()
     g = cfg.gp
-    params = load_car(car_file).params
-    features = FeatureSet(names=tuple(g.features))
-    logs = training_logs(bags, g.reference, g.rate_hz)
-    pairs = pairs_from_logs(logs, params, features, step_s=g.step_s, min_speed_mps=g.min_speed_mps)
-    res = train_gp(
-        pairs.x,
-        pairs.y,
-        features=features,
-        config=TrainConfig(n_inducing=g.n_inducing, steps=g.steps),
-        provenance={
-            "logs": [str(b) for b in bags],
-            "physics": str(car_file),
-            "reference": g.reference,
-            "rate_hz": g.rate_hz,
-            "step_s": g.step_s,
-        },
-    )
+    data = TrainingData(g.reference, g.rate_hz, g.step_s, tuple(g.features), g.min_speed_mps)
+    config = TrainConfig(n_inducing=g.n_inducing, steps=g.steps)
+    t0 = time.perf_counter()
+    res, report = train_from_logs(bags, car_file, data, config)
+    pairs = report.pairs
     folder = out / "gp"
     folder.mkdir(parents=True, exist_ok=True)
     path = save_gp(folder / "gp.npz", res.predictor, res.metadata())
@@ -180,8 +170,6 @@ def train_residual_gp(cfg: AblationConfig, bags, car_file, out: Path, progress):
 
 
 def _race_jobs(cfg, tracks, plants, seeds, controllers_settings, car, gp, folder: Path):
-    from festgp.sweep import Job
-
     jobs = []
     for track in tracks:
         for plant in plants:
@@ -239,8 +227,8 @@ def tune(cfg, car, gp, out: Path, address, workers, progress) -> tuple[dict, dic
 
 
 RMSE_REFERENCES = {"slam": "prediction_rmse", "ground_truth": "prediction_rmse_truth"}
-"""Validation reference -> table key: what the car measures (SLAM, IMU: noisy, the v_y noise
-floor is about 0.06 m/s at 1 s) and the simulator's true state (the model error alone)."""
+"""Validation reference -> table key: what the car measures (SLAM, IMU: noisy) and the simulator's
+true state (the model error alone)."""
 
 
 def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
@@ -248,10 +236,6 @@ def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
     plant fest18_real, seed 0), for the nominal physics, the fitted physics and fitted + GP, against
     both references of :data:`RMSE_REFERENCES`; the measured steering ramps between samples
     (``steering="measured-ramp"``, as the rack moves and as the GP's training pairs do)."""
-    from festgp.gp import load_gp
-    from festgp.logs import load_dataset
-    from festgp.physics.params import load_car
-    from festgp.sim.validation import validate_bag
 
     pred = load_gp(gp)
     fitted_params, nominal_params = load_car(car).params, load_car().params
@@ -339,7 +323,6 @@ def _table(cfg, rows: dict, races: dict, rmse: dict) -> dict:
 def lap_time_bounds(cfg, car, rows: dict, races: dict) -> dict:
     """festgp.ablation.bounds.lap_bounds of the test tracks on the tuning plant, with each row's
     median flying lap per track there (``achieved``)."""
-    from festgp.ablation.bounds import lap_bounds
 
     plant = cfg.race.tune_plant
     tunings = {name: tuple(setting) for name, (_, setting) in rows.items()}
@@ -376,10 +359,10 @@ def _markdown(table: dict, horizons) -> str:
 
 
 def _plot(table: dict, races: dict, out: Path) -> Path:
-    import matplotlib
+    import matplotlib  # lazy: plotting only
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: plotting only
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     ctrls = list(table)
@@ -460,8 +443,6 @@ def run_ablation(
     md = _markdown(table, cfg.horizons_s)
     stage("lap-time bounds")
     try:
-        from festgp.ablation.bounds import markdown
-
         bounds = lap_time_bounds(cfg, car, rows, races)
         md += "\n\n" + markdown(bounds, bounds["achieved"])
     except Exception as exc:  # the bounds are context: their failure must not lose the table
@@ -498,8 +479,8 @@ def run_ablation(
         "failed_runs": {k: r.error for k, r in races.items() if not r.ok},
         "artifacts": {"car": str(car), "gp": str(gp), "training_bags": bags},
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    (out / "table.md").write_text(md + "\n")
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str))
+    write_text_atomic(out / "table.md", md + "\n")
     try:
         summary["plot"] = str(_plot(table, races, out))
     except Exception as exc:  # a plot must not lose the results

@@ -34,16 +34,20 @@ class CanConfig:
     before the output goes to safe stop (set ``watch_state=False`` only where the caller checks
     its state's age itself). Safe stop brakes at ``safe_stop_decel_mps2`` and repeats every
     ``safe_stop_period_s``. A failed bus is reopened after ``reopen_initial_s``, doubling up to
-    ``reopen_max_s``. The receiving side uses only the bus fields.
+    ``reopen_max_s``. The receiving side uses only the bus fields. The defaults are a desk set-up
+    (python-can's ``virtual`` bus under the simulator bridge's channel name); on the car, set
+    ``interface="socketcan", channel="can0"``. ``watchdog_s`` allows one lost pose of a 10 Hz
+    SLAM plus jitter; the controller node sets ``safe_stop_decel_mps2`` to its control loop's
+    ``safe_decel_mps2`` (:class:`festgp.onboard.loop.LoopConfig`), whose default this is too.
     """
 
     interface: str = "virtual"
-    channel: str = "can0"
+    channel: str = "festgp"
     bitrate: int = 500_000
     send_rate_hz: float = 100.0
-    watchdog_s: float = 0.2
+    watchdog_s: float = 0.25
     watch_state: bool = True
-    safe_stop_decel_mps2: float = 5.0
+    safe_stop_decel_mps2: float = 4.0
     safe_stop_period_s: float = 0.05
     reopen_initial_s: float = 0.05
     reopen_max_s: float = 2.0

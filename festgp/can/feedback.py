@@ -23,6 +23,7 @@ from festgp.can.codec import (
     load_dbc,
 )
 from festgp.can.rack import RackMap
+from festgp.physics.params import load_car
 
 log = logging.getLogger("festgp.can")
 
@@ -60,8 +61,6 @@ class FeedbackReader:
     ):
         if rack_map is None or wheel_radius_m is None:
             if car is None:
-                from festgp.physics.params import load_car
-
                 car = load_car()
             rack_map = rack_map or RackMap.from_car(car)
             wheel_radius_m = wheel_radius_m or float(car.params.chassis.wheel_radius_m)

@@ -1,6 +1,6 @@
 """``festgp_local``: a CAN bus between processes of one machine, for the simulator.
 
-python-can's ``virtual`` bus lives inside one process and this machine's kernel has no ``vcan``;
+python-can's ``virtual`` bus lives inside one process and a kernel may lack ``vcan``;
 the simulator bridge and the controller node are separate processes, as on the car. Here the
 channel is a folder: every bus opened on it binds a Unix datagram socket there, and each frame
 sent goes to every other socket in the folder (the broadcast of a CAN wire). Nothing leaves the

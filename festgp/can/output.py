@@ -38,6 +38,7 @@ from festgp.can.codec import (
     load_dbc,
 )
 from festgp.can.rack import RackMap
+from festgp.physics.params import load_car
 
 log = logging.getLogger("festgp.can")
 
@@ -81,8 +82,6 @@ class CommandSender:
     ):
         if rack_map is None:
             if car is None:
-                from festgp.physics.params import load_car
-
                 car = load_car()
             rack_map = RackMap.from_car(car)
         self.config = config

@@ -1,8 +1,8 @@
 """Bicycle steering angle (rad) <-> steering rack travel (m) for the CAN layer.
 
 Both directions are the functions of :class:`festgp.physics.steering.AckermannTable` (thesis
-eq. 1-2 over the appendix-2 table), jit-compiled once so a call in the control loop costs tens of
-microseconds; angles beyond full lock map to full rack travel.
+eq. 1-2 over the appendix-2 table), jit-compiled once so that a call in the control loop does not
+trace or compile; angles beyond full lock map to full rack travel.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The controller interface of the closed-loop runner (and, later, of the car node).
+"""The controller interface of the closed-loop runner and of the onboard control loop.
 
 A controller sees what the car's software sees: a :class:`StateEstimate` assembled from the
 sensors (late SLAM pose, IMU yaw rate, wheel-speed/estimator velocity, the rack potentiometer
@@ -10,7 +10,7 @@ the runner integrates the steering rate into the commanded bicycle angle that go
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -66,8 +66,11 @@ class Command:
     info: dict = field(default_factory=dict)
 
 
+@runtime_checkable
 class Controller(Protocol):
-    """Anything the runner can drive."""
+    """Anything the runner (festgp.sim.runner) and the car's loop (festgp.onboard.loop) can
+    drive, built by name in festgp.factory. Per control period: :meth:`step` on the estimate,
+    the command goes out, then :meth:`prepare` (outside the step's latency)."""
 
     name: str
     rate_hz: float
@@ -79,3 +82,20 @@ class Controller(Protocol):
     def step(self, est: StateEstimate) -> Command:
         """One control decision; must return finite values."""
         ...
+
+    def prepare(self) -> None:
+        """Work for the next step done after this step's command is out (the MPC's RTI
+        preparation phase); may do nothing."""
+        ...
+
+    def statistics(self) -> dict:
+        """Counts and timings of the run so far (JSON-able; empty when there are none)."""
+        ...
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A controller that keeps the trajectory it planned (the MPC): ``plan_z``, one row per
+    stage of its horizon, [X, Y, psi, v_x, ...] in the world frame; None without a plan."""
+
+    plan_z: np.ndarray | None

@@ -81,6 +81,24 @@ def pure_pursuit_curvature(target_local) -> float:
     return 2.0 * y / max(x * x + y * y, 1e-9)
 
 
+def pure_pursuit_angle(
+    track: Track, rear_xy, yaw: float, s_rear: float, l_d: float, wheelbase_m: float
+) -> tuple[float, dict]:
+    """Pure pursuit about the rear axle at ``rear_xy`` (projected at ``s_rear``) with look-ahead
+    ``l_d``: delta = atan(k L) (eqs 15-18), and its ``info`` (look-ahead, its arc length, the
+    bearing alpha, the curvature k)."""
+    target, s_la = lookahead_point(track, rear_xy, s_rear, l_d)
+    local = to_car_frame(target, rear_xy, yaw)
+    k = pure_pursuit_curvature(local)
+    info = {
+        "lookahead_m": l_d,
+        "s_lookahead_m": s_la,
+        "alpha_rad": float(math.atan2(local[1], local[0])),
+        "curvature_1pm": k,
+    }
+    return math.atan(k * wheelbase_m), info
+
+
 def stanley_angle(
     psi_e: float, e_lat: float, v: float, gain: float, softening_mps: float, heading_gain: float
 ) -> float:
@@ -141,6 +159,13 @@ class _GeometricController:
         )
         self.s_guess = None
         self._wide = float(max(np.max(track.width_left), np.max(track.width_right)))
+
+    def prepare(self) -> None:
+        """Nothing to do ahead of the next step: a geometric law solves no problem."""
+
+    def statistics(self) -> dict:
+        """None kept (the commands' ``info`` carries everything per step)."""
+        return {}
 
     def _project(self, xy) -> tuple[float, float]:
         """(s, e_lat) of ``xy``, windowed around the last projection when there is one."""
@@ -237,16 +262,7 @@ class PurePursuit(_GeometricController):
         l_d = lookahead_distance(
             v, self.lookahead_min_m, self.lookahead_gain_s, self.lookahead_max_m
         )
-        target, s_la = lookahead_point(self.track, ref_xy, s, l_d)
-        local = to_car_frame(target, ref_xy, est.yaw_rad)
-        k = pure_pursuit_curvature(local)
-        info = {
-            "lookahead_m": l_d,
-            "s_lookahead_m": s_la,
-            "alpha_rad": float(math.atan2(local[1], local[0])),
-            "curvature_1pm": k,
-        }
-        return math.atan(k * self.wheelbase_m), info
+        return pure_pursuit_angle(self.track, ref_xy, est.yaw_rad, s, l_d, self.wheelbase_m)
 
 
 class Stanley(_GeometricController):

@@ -15,17 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from festgp.physics.params import GRAVITY_MPS2, VehicleParams
-from festgp.physics.tyre import MF52Lateral
+from festgp.physics.tyre import finite_friction
 from festgp.track.geometry import Track
 from festgp.track.qss import QSSCar, lap_time, speed_profile
 
 
 def _tyre_mu(tyre, fz_n: float) -> float | None:
     """Friction coefficient of a tyre law at load ``fz_n``; None when the law has none."""
-    if isinstance(tyre, MF52Lateral):
-        return float(tyre.friction(fz_n))
-    mu = getattr(tyre, "mu", None)
-    return None if mu is None else float(mu)
+    return finite_friction(tyre, fz_n)
 
 
 def static_tyre_loads(params: VehicleParams) -> tuple[float, float]:

@@ -1,4 +1,4 @@
-"""Sparse Gaussian-process residual model of the dynamic bicycle (issue 5, deliverable 2).
+"""Sparse Gaussian-process residual model of the dynamic bicycle.
 
 Independent sparse GPs (SGPR, Titsias 2009; or FITC, Snelson & Ghahramani 2006) with ARD
 squared-exponential kernels learn the residual of d(v_y)/dt and d(r)/dt from features such as

@@ -1,26 +1,24 @@
-"""GP training pairs from logged runs (targets as :func:`festgp.gp.features.residual_targets`).
+"""GP training pairs from logged runs (targets as :func:`festgp.gp.features.residual_targets`),
+and GP training from run bags in one call (:func:`train_from_logs`).
 
-:func:`training_logs` reads the bags: velocities from raw SLAM (``reference="slam"``, the
-default: pairs only where a 10 Hz sample arrived) or from the offline SLAM + IMU smoother
-(``"smoothed"``, :mod:`festgp.logs.smoother`: a pair possible on every grid row).
+The bags are read by :func:`festgp.logs.arrays.read_logs` (the reader system identification and
+model validation share): velocities from raw SLAM (``reference="slam"``, the default: pairs only
+where a 10 Hz sample arrived) or from the offline SLAM + IMU smoother (``"smoothed"``,
+:mod:`festgp.logs.smoother`: a pair possible on every grid row). :class:`TrainingData` says how
+pairs are formed, :data:`TRAINING_PRESETS` holds the settings in use.
 
-What the pair step does (``experiments/gp_targets.py``, 1 s RMSE of fitted physics + GP against
-the fitted physics on unseen test logs). A residual d held over a step dt of a mode relaxing with
-time constant tau (v_y: m v_x / (C_f + C_r), about 40 ms at 12 m/s) leaves the one-step error
-(1 - exp(-dt / tau)) tau d, so the target sees the fraction (1 - exp(-dt / tau)) tau / dt of it:
-0.34 at 0.1 s, 0.77 at 0.02 s. On the racing ablation's logs (``data/ablation/racing.yaml``)
-smoothed pairs every 20 ms with the steering rate as an input halve the error (v_y -49 %,
-r -53 % against the true state; raw 10 Hz SLAM: -16 %, -5 %). On the logs of the end-to-end
-test's tiny centre-line ablation (``tests/test_ablation.py``: one training lap per caution) the
-same settings made it 1.6-2.5 times worse (with ground-truth velocities: 3 times), while raw
-10 Hz SLAM pairs cut it by 40-50 %. Short-step targets are therefore not the
-default; which to use should be chosen by multi-step validation on held-out laps.
+What the pair step does. A residual d held over a step dt of a mode relaxing with time constant
+tau (v_y: m v_x / (C_f + C_r)) leaves the one-step error (1 - exp(-dt / tau)) tau d, so the
+target sees the fraction (1 - exp(-dt / tau)) tau / dt of it: short steps see more of the
+residual, but also more of the velocity noise. Which setting is better depends on the logs
+(``experiments/gp_targets.py`` compares them); choose it by multi-step validation on held-out
+laps. Short-step targets are not the default.
 
-Per log (:class:`festgp.sysid.data.LogArrays`, what system identification reads too):
+Per log (:class:`festgp.logs.arrays.LogArrays`):
 
 * rows: the grid rows where a fresh SLAM sample (v_x, v_y) arrived (age below one grid period),
-  so every target uses measured, not held, values; with ground truth (no ages), one row every
-  ``step_s``;
+  so every target uses measured, not held, values; with ground truth or smoothed velocities (no
+  ages), one row every ``step_s``;
 * pair k -> k+1 of consecutive rows: state x_k = (0, 0, 0, v_x, v_y, r, delta) with the measured
   steering angle (before the calibration that the fitted parameters apply), input
   u_k = (a_k, (delta_{k+1} - delta_k) / dt_k), target the model's one-step error on v_y and r
@@ -32,13 +30,18 @@ Per log (:class:`festgp.sysid.data.LogArrays`, what system identification reads 
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from festgp.gp.errors import GPError
 from festgp.gp.features import DEFAULT_FEATURES, FeatureSet, one_step_residuals
+from festgp.gp.train import Progress, TrainConfig, TrainResult, train_gp
+from festgp.logs.arrays import LogArrays, Reference, read_logs
+from festgp.physics.params import DEFAULT_CAR_FILE, Car, VehicleParams, load_car
 
 
 @dataclass
@@ -59,14 +62,15 @@ class TrainingPairs:
 @dataclass(frozen=True)
 class TrainingData:
     """How GP training pairs are formed from run bags: the velocity ``reference`` and grid
-    ``rate_hz`` of :func:`training_logs`, the pair step ``step_s`` (s) of
-    :func:`pairs_from_logs` and the GP's input ``features`` (names of
-    :class:`~festgp.gp.features.FeatureSet`)."""
+    ``rate_hz`` (Hz) the bags are read at (:func:`festgp.logs.arrays.read_logs`), the pair step
+    ``step_s`` (s) and lowest speed ``min_speed_mps`` (m/s) of :func:`pairs_from_logs` and the
+    GP's input ``features`` (names of :class:`~festgp.gp.features.FeatureSet`)."""
 
-    reference: str
+    reference: Reference
     rate_hz: float
     step_s: float
     features: tuple[str, ...]
+    min_speed_mps: float = 4.0
 
 
 TRAINING_PRESETS = {
@@ -77,18 +81,9 @@ TRAINING_PRESETS = {
         "smoothed", 50.0, 0.02, (*DEFAULT_FEATURES.names, "ddelta")
     ),
 }
-"""The two GP training settings in use (module docstring: when each is better); ``make bench``
-and ``experiments/gp_targets.py`` read them from here."""
-
-
-def training_logs(bags: Sequence, reference: str = "slam", rate_hz: float = 20.0) -> list:
-    """:class:`~festgp.sysid.data.LogArrays` of run bags for :func:`pairs_from_logs`:
-    each bag read at ``rate_hz`` (:func:`festgp.logs.load_dataset`), velocities from
-    ``reference`` (``"smoothed"``, ``"slam"`` or ``"ground_truth"``), measured steering."""
-    from festgp.logs import load_dataset
-    from festgp.sysid.data import from_dataset
-
-    return [from_dataset(load_dataset(b, rate_hz), reference=reference) for b in bags]
+"""The two GP training settings in use (module docstring); ``make bench`` and
+``experiments/gp_targets.py`` read them from here."""
+DEFAULT_TRAINING = TRAINING_PRESETS["slam-10Hz"]
 
 
 def _rows(log, step_s: float) -> np.ndarray:
@@ -138,3 +133,72 @@ def pairs_from_logs(
         raise GPError(f"no usable training pairs in {len(logs)} log(s); dropped {dropped}")
     f, y, lap, ids = (np.concatenate(c) for c in zip(*parts, strict=True))
     return TrainingPairs(f, y, lap, ids, dropped, tuple(str(log.name) for log in logs))
+
+
+@dataclass(frozen=True)
+class LogTrainingReport:
+    """What :func:`train_from_logs` trained on: the ``pairs`` and the wall time (s) of reading
+    the logs and forming the pairs (``pairs_s``) and of the GP training (``train_s``)."""
+
+    pairs: TrainingPairs
+    pairs_s: float
+    train_s: float
+
+
+def _physics(car) -> tuple[VehicleParams, str | None]:
+    """The parameters the residual is taken against, and the file they came from."""
+    if isinstance(car, VehicleParams):
+        return car, None
+    if isinstance(car, Car):
+        return car.params, str(car.source)
+    car = DEFAULT_CAR_FILE if car is None else car
+    return load_car(car).params, str(car)
+
+
+def train_from_logs(
+    logs: Sequence[str | Path | LogArrays],
+    car: Car | VehicleParams | str | Path | None = None,
+    data: TrainingData = DEFAULT_TRAINING,
+    config: TrainConfig | None = None,
+    *,
+    progress: Progress | None = None,
+    provenance: dict | None = None,
+) -> tuple[TrainResult, LogTrainingReport]:
+    """Train the residual GP on logged runs against the physics of ``car``.
+
+    ``logs``: bag folders (read by :func:`festgp.logs.arrays.read_logs` at ``data.rate_hz``,
+    velocities from ``data.reference``) or :class:`~festgp.logs.arrays.LogArrays` already read.
+    ``car``: a :class:`~festgp.physics.params.Car`, its YAML file (default: the FEST18 file) or
+    the :class:`VehicleParams` themselves. The pairs are :func:`pairs_from_logs` with
+    ``data.step_s``, ``data.min_speed_mps`` and ``data.features``; the GP is
+    :func:`~festgp.gp.train.train_gp` with ``config``. The GP file's provenance records the logs,
+    the physics file, the reference, the grid rate and the pair step (plus ``provenance``).
+
+    Raises:
+        GPError: unknown features, or no usable training pairs.
+        LogFileError: a bag that cannot be read or lacks a topic the reference needs.
+    """
+    features = FeatureSet(names=tuple(data.features))
+    params, physics = _physics(car)
+    t0 = time.perf_counter()
+    bags = [b for b in logs if not isinstance(b, LogArrays)]
+    read = iter(read_logs(bags, data.rate_hz, reference=data.reference) if bags else ())
+    arrays = [b if isinstance(b, LogArrays) else next(read) for b in logs]
+    pairs = pairs_from_logs(
+        arrays, params, features, step_s=data.step_s, min_speed_mps=data.min_speed_mps
+    )
+    t1 = time.perf_counter()
+    meta = {"logs": [b.name if isinstance(b, LogArrays) else str(b) for b in logs]}
+    if physics is not None:
+        meta["physics"] = physics
+    meta.update(reference=data.reference, rate_hz=data.rate_hz, step_s=data.step_s)
+    result = train_gp(
+        pairs.x,
+        pairs.y,
+        features=features,
+        config=config,
+        progress=progress,
+        provenance={**meta, **(provenance or {})},
+    )
+    report = LogTrainingReport(pairs, t1 - t0, time.perf_counter() - t1)
+    return result, report

@@ -25,9 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from festgp.gp.errors import GPError
-from festgp.physics.dynamic import IA, IDDELTA, IDELTA, IR, IVX, IVY, dynamic_bicycle
+from festgp.physics.dynamic import dynamic_bicycle
 from festgp.physics.integrators import rk4_step
 from festgp.physics.ops import JAX, NUMPY, Ops
+from festgp.physics.state import IA, IDDELTA, IDELTA, IR, IVX, IVY
 from festgp.pytree import pytree_dataclass
 
 SOURCES = {
@@ -62,6 +63,10 @@ class FeatureSet:
         bad = [n for n in self.outputs if n not in OUTPUT_STATE_INDEX]
         if bad or not self.outputs:
             raise GPError(f"unknown GP outputs {bad}; choose from {sorted(OUTPUT_STATE_INDEX)}")
+        for kind, names in (("features", self.names), ("outputs", self.outputs)):
+            twice = sorted({n for n in names if names.count(n) > 1})
+            if twice:
+                raise GPError(f"GP {kind} {list(names)} name {twice} more than once")
 
     @property
     def n_inputs(self) -> int:

@@ -14,6 +14,7 @@ import datetime as _dt
 import json
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -24,7 +25,7 @@ from festgp.gp.errors import GPError
 from festgp.gp.features import FeatureSet, Normalization
 from festgp.gp.kernel import SEKernel
 from festgp.gp.predictor import Predictor, from_posterior, summary
-from festgp.gp.sgpr import SGPRParams
+from festgp.gp.sgpr import METHODS, SGPRParams
 
 FORMAT_NAME = "festgp-sparse-gp"
 FORMAT_VERSION = 1
@@ -116,7 +117,7 @@ def load_gp(path: str | Path, expected: FeatureSet | None = None) -> Predictor:
         missing = [k for k in ARRAYS if k not in data.files]
         if missing:
             raise GPError(f"{path}: GP file lacks arrays {missing}")
-        a = {k: jnp.asarray(data[k]) for k in ARRAYS}
+        a = _arrays(path, data)
     p, m, d = a["inducing"].shape if a["inducing"].ndim == 3 else (0, 0, 0)
     shapes = dict(
         log_lengthscales=(p, d),
@@ -136,6 +137,8 @@ def load_gp(path: str | Path, expected: FeatureSet | None = None) -> Predictor:
             f"{path}: array shapes do not fit {found.n_outputs} outputs x {found.n_inputs} "
             f"features: inducing {a['inducing'].shape}, {wrong}"
         )
+    _check_values(path, a, meta)
+    a = {k: jnp.asarray(v) for k, v in a.items()}
     params = SGPRParams(
         kernel=SEKernel(a["log_lengthscales"], a["log_signal_var"]),
         log_noise_var=a["log_noise_var"],
@@ -145,16 +148,62 @@ def load_gp(path: str | Path, expected: FeatureSet | None = None) -> Predictor:
     return from_posterior(params, a["alpha"], a["w"], a["jitter"], norm, found, meta["method"])
 
 
+NOT_A_GP_FILE = "not a festgp GP file (expected the .npz archive `festgp gp train` writes)"
+
+
 def _open(path: Path):
     try:
-        data = np.load(path, allow_pickle=False)
+        with open(path, "rb") as f:
+            magic = f.read(4)
     except FileNotFoundError:
         raise GPError(f"{path}: GP file not found") from None
-    except (OSError, ValueError) as exc:
-        raise GPError(f"{path}: not a GP file (.npz): {exc}") from None
+    except IsADirectoryError:
+        raise GPError(f"{path}: is a directory; {NOT_A_GP_FILE}") from None
+    except OSError as exc:
+        raise GPError(f"{path}: cannot read the GP file ({exc.strerror})") from None
+    if magic != _ZIP_MAGIC:  # an .npz is a zip archive; anything else is not ours
+        raise GPError(f"{path}: {NOT_A_GP_FILE}")
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise GPError(f"{path}: {NOT_A_GP_FILE}: {type(exc).__name__}") from None
     if not isinstance(data, np.lib.npyio.NpzFile):
-        raise GPError(f"{path}: not a GP file (a single .npy array, expected an .npz archive)")
+        raise GPError(f"{path}: {NOT_A_GP_FILE}")
     return data
+
+
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+def _arrays(path: Path, data) -> dict:
+    """The predictor's arrays, each read as a float64 array; a damaged member is one error."""
+    out = {}
+    for k in ARRAYS:
+        try:
+            out[k] = np.asarray(data[k], dtype=np.float64)
+        except (OSError, ValueError, TypeError, zipfile.BadZipFile, EOFError) as exc:
+            raise GPError(f"{path}: array {k!r} is unreadable ({type(exc).__name__})") from None
+    return out
+
+
+def _check_values(path: Path, a: dict, meta: dict) -> None:
+    """Finite arrays, positive scales, a known method and the inducing count the metadata says."""
+    bad = [k for k, v in a.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise GPError(f"{path}: inconsistent GP file: non-finite values in {bad}")
+    bad = [k for k in ("x_std", "y_std", "jitter") if not np.all(a[k] > 0)]
+    if bad:
+        raise GPError(f"{path}: inconsistent GP file: {bad} must be positive")
+    if meta["method"] not in METHODS:
+        raise GPError(
+            f"{path}: inconsistent GP file: method {meta['method']!r}; expected one of {METHODS}"
+        )
+    m = a["inducing"].shape[1]
+    if "n_inducing" in meta and meta["n_inducing"] != m:
+        raise GPError(
+            f"{path}: inconsistent GP file: metadata says {meta['n_inducing']!r} inducing "
+            f"points, the arrays hold {m}"
+        )
 
 
 def _metadata(path: Path, data) -> dict:
@@ -162,8 +211,12 @@ def _metadata(path: Path, data) -> dict:
         raise GPError(f"{path}: no 'metadata' record; not a {FORMAT_NAME} file")
     try:
         meta = json.loads(str(data["metadata"]))
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise GPError(f"{path}: {NOT_A_GP_FILE}: {type(exc).__name__}") from None
     except ValueError as exc:
         raise GPError(f"{path}: metadata is not valid JSON: {exc}") from None
+    if not isinstance(meta, dict):
+        raise GPError(f"{path}: metadata is not a JSON object; not a {FORMAT_NAME} file")
     if meta.get("format") != FORMAT_NAME:
         raise GPError(f"{path}: format {meta.get('format')!r}; expected {FORMAT_NAME!r}")
     if meta.get("format_version") != FORMAT_VERSION:
@@ -174,4 +227,7 @@ def _metadata(path: Path, data) -> dict:
     for key in ("feature_names", "output_names", "feature_version", "method"):
         if key not in meta:
             raise GPError(f"{path}: metadata lacks {key!r}")
+    for key in ("feature_names", "output_names"):
+        if not (isinstance(meta[key], list) and all(isinstance(n, str) for n in meta[key])):
+            raise GPError(f"{path}: metadata {key!r} is not a list of names: {meta[key]!r}")
     return meta

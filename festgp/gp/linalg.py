@@ -4,10 +4,10 @@
     inv  [[L_A, 0], [G, L_C]] = [[L_A^-1, 0], [-L_C^-1 G L_A^-1, L_C^-1]]
 
 (Golub & Van Loan, *Matrix Computations*, 4th ed., 4.2.9 and 3.1.6). LAPACK is called only on
-blocks of at most :data:`LEAF` rows; the rest is XLA matrix products. Reason: with a
-multithreaded BLAS on a busy 2-core machine, one LAPACK triangular solve with >= 32 right-hand
-columns costs about 8 ms (thread hand-off) against 0.06 ms single-threaded; the recursion keeps
-every BLAS-3 call below that size. Same results as ``jnp.linalg.cholesky`` to round-off,
+blocks of at most :data:`LEAF` rows; the rest is XLA matrix products. Reason: a multithreaded
+BLAS hands a LAPACK triangular solve with many right-hand columns to its threads, which costs
+far more than the solve on a loaded CPU; the recursion keeps every LAPACK call below the size
+where that hand-off starts. Same results as ``jnp.linalg.cholesky`` to round-off,
 NaN on failure like it, and differentiable (jit, vmap, grad).
 """
 

@@ -7,9 +7,12 @@ when it arrived (they differ for ``/slam/odom``, see :data:`~festgp.logs.topics.
 
 Durability: an mcap file is readable only once its summary and footer are written, and rosbag2
 needs ``metadata.yaml``; both are written by :meth:`BagRecorder.close`, which ``__exit__`` calls
-whether or not the body raised (exceptions, ``KeyboardInterrupt`` included) and which also runs
-at interpreter exit for a recorder nobody closed. A process killed outright (SIGKILL, power loss)
-cannot finalise; ``festgp_run.json`` then still says ``"status": "recording"``.
+whether or not the body raised (exceptions, ``KeyboardInterrupt`` included, and SIGTERM where the
+process turns it into one: :func:`festgp.outputs.install_interrupt_handlers`, as the CLI does)
+and which also runs at interpreter exit for a recorder nobody closed; a second signal during it
+waits until the bag is final (:func:`festgp.outputs.deferred_signals`). A process killed
+outright (SIGKILL, power loss) cannot finalise; ``festgp_run.json`` then still says
+``"status": "recording"``.
 
 Run metadata (seed, track, controller, plant YAML text, ...) goes to ``festgp_run.json`` in the
 bag folder, beside ``metadata.yaml``; ROS tools ignore it. It is written when the bag opens and
@@ -34,6 +37,7 @@ import numpy as np
 
 from festgp.errors import LogFileError
 from festgp.logs import topics as T
+from festgp.outputs import deferred_signals, describe
 
 try:
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
@@ -46,6 +50,8 @@ except ImportError as exc:  # pragma: no cover - rosbags is a core dependency
 RUN_JSON = "festgp_run.json"
 """Name of the run-metadata file inside the bag folder."""
 RUN_JSON_FORMAT = "festgp_run/1"
+BAG_FILES = ("metadata.yaml", "*.mcap", "*.db3", RUN_JSON, "*.tmp")
+"""Glob patterns of what a bag folder holds (:func:`festgp.outputs.check_output`'s ``known``)."""
 
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _NS = 1_000_000_000
@@ -245,7 +251,7 @@ class BagRecorder:
 
         ``error``: the exception that ended the run, if any; recorded as ``"status": "aborted"``.
         """
-        with self._lock:
+        with deferred_signals(), self._lock:
             if self.closed:
                 return
             self.closed = True
@@ -267,7 +273,7 @@ class BagRecorder:
             "format": RUN_JSON_FORMAT,
             "recorder": {
                 "status": status,
-                "error": None if error is None else f"{type(error).__name__}: {error}",
+                "error": None if error is None else describe(error),
                 "created_utc": self._created,
                 "storage": "mcap",
                 "typestore": "ros2_jazzy",
@@ -602,7 +608,8 @@ def verify_bag(path: str | Path) -> bool:
             raise LogFileError(
                 p,
                 f"corrupt bag: {name} does not match the size/SHA-256 recorded in {RUN_JSON} "
-                f"({got['bytes']} vs {want.get('bytes')} bytes); pass verify=False to read anyway",
+                f"({got['bytes']} vs {want.get('bytes')} bytes): the bag was damaged or changed "
+                "after it was recorded; record it again or use an intact copy",
             )
     return bool(files)
 
@@ -632,6 +639,14 @@ def _read_json(path: Path) -> dict:
     if not isinstance(doc, dict):
         raise LogFileError(path, "run metadata is not a JSON object")
     return doc
+
+
+def recorder_status(path: str | Path) -> tuple[str | None, str | None]:
+    """``(status, error)`` the recorder left in ``festgp_run.json`` (``complete``, ``aborted``
+    with the error that ended the run, ``recording`` if never finalised); ``(None, None)`` for a
+    bag without one."""
+    rec = read_run_metadata(path).get("recorder") or {}
+    return rec.get("status"), rec.get("error")
 
 
 def read_run_metadata(path: str | Path) -> dict:

@@ -6,8 +6,9 @@ latest first sample to the earliest last sample.
 
 Alignment (``align="stamp"``, the default): every grid time takes, per topic, the latest sample
 whose ``header.stamp`` is <= t (zero-order hold, no look-ahead), i.e. the value physically valid
-at t. ``/slam/odom`` is stamped at measurement time and logged 100 ms later, so by stamp the pose
-at t is the one *measured* at or before t, although the car only *knew* it at t + latency. With
+at t. ``/slam/odom`` is stamped at measurement time and logged its latency later
+(:data:`~festgp.logs.topics.SLAM_LATENCY_S`), so by stamp the pose at t is the one *measured* at
+or before t, although the car only *knew* it at t + latency. With
 ``align="log_time"`` the hold uses the bag's log (arrival) time instead: what a causal controller
 had at t. Ground truth (``/ground_truth/state``) is linearly interpolated between the samples
 around t (``psi`` unwrapped first, so a +-pi wrap is not smeared).

@@ -1,10 +1,9 @@
 """Offline body-velocity smoother: SLAM velocity fused with the IMU over a whole log (RTS).
 
-Learning from logs differences consecutive velocity samples. Raw SLAM velocities carry about
-0.05 m/s of noise at 10 Hz, and that noise sits in both a GP's targets and its v_y input. Offline
-the whole log is known, so a fixed-interval smoother can use every sample before and after each
-row: on the ablation's training logs (fest18_real plant) v_y is 0.014 m/s from the truth instead
-of 0.051 (``experiments/gp_targets.py``), on every 50 Hz row instead of every 10 Hz sample.
+Learning from logs differences consecutive velocity samples. Raw SLAM velocities are noisy and
+arrive at a low rate, and that noise sits in both a GP's targets and its v_y input. Offline the
+whole log is known, so a fixed-interval smoother can use every sample before and after each row,
+and it gives a velocity on every grid row instead of every SLAM sample.
 
 Model: the planar kinematics of a rigid body in body axes, no vehicle model (so the smoothed
 velocities hold nothing of the physics a fit or a GP is later compared with)::
@@ -28,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from festgp.errors import FestgpError
+from festgp.logs import topics as T
+from festgp.logs.dataset import load_dataset
 
 
 @dataclass(frozen=True)
@@ -172,8 +173,6 @@ def smooth_body_velocity(
 def smooth_dataset(ds, config: SmootherConfig | None = None) -> SmoothedVelocity:
     """:func:`smooth_body_velocity` on a :class:`~festgp.logs.LogDataset` (needs ``/slam/odom``
     and ``/imu/data``): fresh SLAM rows are those whose sample is younger than one grid period."""
-    from festgp.logs import topics as T
-
     if ds.slam_v is None or ds.imu_a is None or ds.imu_r is None:
         raise FestgpError(f"{ds.path}: smoothing needs {T.SLAM_ODOM} and {T.IMU}")
     age = np.asarray(ds.age[T.SLAM_ODOM], float)
@@ -187,12 +186,10 @@ def smooth_log(
     """Smoothed (v_x, v_y) (N, 2) and their standard deviation (N, 2) on the grid of
     :class:`~festgp.logs.LogDataset` ``ds``.
 
-    The smoother runs at ``rate_hz`` (default the IMU's 100 Hz: accelerations held over coarser
-    steps add error; ``experiments/gp_targets.py`` reports both): the bag at ``ds.path`` is
+    The smoother runs at ``rate_hz`` (default the IMU's rate: accelerations held over coarser
+    steps add error): the bag at ``ds.path`` is
     re-read at that rate and the result interpolated onto ``ds.t``. A dataset already at
     ``rate_hz`` or above, or one not read from a bag, is smoothed on its own grid."""
-    from festgp.logs.dataset import load_dataset
-
     src = ds
     path = str(getattr(ds, "path", ""))
     if ds.rate_hz < rate_hz and path and not path.endswith(".npz"):

@@ -12,7 +12,7 @@ which arrives :data:`SLAM_LATENCY_S` after its stamp, as on the car.
 Named-vector topics (wheel speeds, steering, command, ground-truth state) are
 ``sensor_msgs/msg/JointState``: it has a header (so a stamp) and names every element, so a reader
 looks values up by name and new elements never shift old ones. ``std_msgs/msg/Float64MultiArray``
-was rejected because it has no header (no measurement stamp) and its layout labels name array
+is not used: it has no header (no measurement stamp) and its layout labels name array
 dimensions, not elements.
 
 This module imports nothing from ROS or rosbags; :func:`markdown_table` renders the table for
@@ -40,7 +40,7 @@ IMU_FRAME = "imu_link"
 """IMU frame; mounted aligned with ``base_link`` (identity rotation) on FEST18."""
 
 SLAM_LATENCY_S = 0.1
-"""Nominal SLAM latency: a pose stamped t is logged (arrives) at t + 0.1 s."""
+"""Nominal SLAM latency (s): a pose stamped t is logged (arrives) at t + SLAM_LATENCY_S."""
 
 WHEEL_NAMES = ("fl", "fr", "rl", "rr")
 """JointState names on ``/vehicle/wheel_speeds``: front-left, front-right, rear-left, rear-right."""
@@ -50,7 +50,7 @@ COMMAND_FIELDS = ("acceleration", "steering_rate", "steering_angle", "rack")
 """JointState names on ``/control/command`` (positions: m/s^2, rad/s, rad, m)."""
 GT_STATE_FIELDS = ("X", "Y", "psi", "vx", "vy", "r", "delta")
 """First JointState names on ``/ground_truth/state``: the dynamic bicycle's state, same order as
-:data:`festgp.physics.dynamic.STATE_NAMES`; simulator extras follow."""
+:data:`festgp.physics.state.STATE_NAMES`; simulator extras follow."""
 
 UNOBSERVED_VARIANCE = 1.0e6
 """Covariance diagonal for what a planar estimate does not observe (z, roll, pitch)."""

@@ -1,4 +1,4 @@
-"""Online adaptation of the GP-MPC's residual GP on the car (issue 5, deliverable 4).
+"""Online adaptation of the GP-MPC's residual GP on the car.
 
 :class:`OnlineAdapter` wraps a GP-MPC (:class:`festgp.mpc.controller.MPCController` built with a
 GP) and is itself a :class:`festgp.control.base.Controller`. It keeps the bounded dictionary of
@@ -252,6 +252,10 @@ class OnlineAdapter:
         self.close()
 
     # ------------------------------------------------------------------ the step
+    def prepare(self) -> None:
+        """Nothing: the wrapped GP-MPC assembles its QP in :meth:`step`, with the GP that step
+        may just have swapped in (``set_gp`` discards a preparation)."""
+
     def step(self, est: StateEstimate) -> Command:
         """Bookkeeping (poll the job, history, one pair per new pose, start a job when due)
         around the GP-MPC's step; never waits for a background job."""
@@ -489,7 +493,7 @@ class OnlineAdapter:
     # ------------------------------------------------------------------ report
     def statistics(self) -> dict:
         """The GP-MPC's statistics plus the adaptation's counts and timings."""
-        stats = dict(self.controller.statistics()) if hasattr(self.controller, "statistics") else {}
+        stats = dict(self.controller.statistics())
         dc = self.dictionary.counts
         stats["adaptation"] = {
             "background": self.config.background,

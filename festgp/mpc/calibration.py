@@ -2,12 +2,12 @@
 command.
 
 The wheels turn delta_real = g delta_sent + b for a sent angle delta_sent (the thesis's map was
-never validated, 4.1: the FEST18 plant assumes b = 0.4 deg, g = 0.95). A model that does not
-know (g, b) steers a little wrong everywhere; the MPC then runs tens of centimetres off its path
-on every straight and wide in every corner of one hand (measured on FSG: ``experiments/
-mpc_fsg.py``). This layer keeps the MPC's model as it is and translates its steering angle
-into the angle to send, delta_sent = (g_m delta_model + b_m - b) / g with (g_m, b_m) the model's
-own calibration, and back for the angle last sent.
+never validated, 4.1; the fest18_real plant sets b and g, ``data/plants/fest18_real.yaml``). A
+model that does not know (g, b) steers a little wrong everywhere: the MPC then runs off its path
+on every straight and wide in every corner of one hand. This layer keeps the MPC's model as it
+is and translates its steering angle into the angle to send,
+delta_sent = (g_m delta_model + b_m - b) / g with (g_m, b_m) the model's own calibration, and
+back for the angle last sent.
 
 Online, (g, b) come from recursive least squares on the steady-state yaw rate of the linear
 bicycle, r = v_x delta_real / (L + K v_x^2) (Gillespie eq. 6-15; K:
@@ -16,23 +16,25 @@ steering delay earlier: y = r, phi = G(v_x) [delta_sent, 1], theta = [g, b]. A s
 where that relation holds: speed above ``min_speed_mps``, lateral acceleration below
 ``max_lateral_accel_mps2`` (linear tyres) and the sent angle steady over ``steady_window_s``
 before it reached the wheels. Exponential forgetting (Ljung, *System Identification*, 11.2)
-follows slow changes. Each update is a 2 x 2 rank-one step (a few microseconds).
+follows slow changes. Each update is a 2 x 2 rank-one step.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections import deque
 
 import numpy as np
 
+from festgp.control.base import StateEstimate
 from festgp.mpc.config import Calibration
 from festgp.mpc.learned import vehicle_of
 from festgp.physics.dynamic import understeer_gradient
 
 
-class SteeringCalibration:
+class SteeringOffsetEstimator:
     """Maps the model's steering angle to the angle sent and back; estimates (g, b) online.
 
     ``params``: the MPC's vehicle (its own calibration and understeer gradient); ``delay_s``:
@@ -88,6 +90,39 @@ class SteeringCalibration:
         g, b = self.active
         return (self.model_gain * delta_model_rad + self.model_offset - b) / g
 
+    def observe(self, est: StateEstimate) -> StateEstimate:
+        """Take one estimate: an RLS step on its yaw rate if fresh (:meth:`update`), and the
+        estimate with its commanded angle as the model's (:meth:`to_model`)."""
+        if self.cfg.mode == "off":
+            return est
+        if est.yaw_rate_fresh:
+            self.update(est.time_s, est.vx_mps, est.yaw_rate_radps)
+        return dataclasses.replace(est, delta_cmd_rad=self.to_model(est.delta_cmd_rad))
+
+    def send(
+        self,
+        t_s: float,
+        rate: float,
+        delta_model_next: float,
+        delta_sent: float,
+        rate_hz: float,
+        steer_max_rad: float,
+        rate_bounds: tuple[float, float],
+    ) -> tuple[float, float]:
+        """The steering rate to send at ``t_s`` so that the wheels turn as the model's
+        ``delta_model_next`` one period (``1 / rate_hz``) on, from the angle last sent
+        ``delta_sent`` (non-finite: 0), within +-``steer_max_rad`` and ``rate_bounds``; records
+        the angle sent (:meth:`record`). Returns that rate and the model's angle it gives; with
+        the calibration off, the model's ``rate`` and ``delta_model_next`` as they are."""
+        if self.cfg.mode == "off":
+            return rate, delta_model_next
+        sent = delta_sent if math.isfinite(delta_sent) else 0.0
+        target = float(np.clip(self.to_sent(delta_model_next), -steer_max_rad, steer_max_rad))
+        rate = float(np.clip((target - sent) * rate_hz, *rate_bounds))
+        sent_next = sent + rate / rate_hz
+        self.record(t_s, sent_next)
+        return rate, self.to_model(sent_next)
+
     # ------------------------------------------------------------------ estimation
     V_GRID_MPS = np.linspace(0.0, 40.0, 81)
 
@@ -97,8 +132,8 @@ class SteeringCalibration:
         return np.asarray(understeer_gradient(self.V_GRID_MPS, self._vehicle), dtype=float)
 
     def warm_up(self) -> None:
-        """Build K(v_x) now if online estimation will need it (0.2-0.3 s of JAX calls, which
-        the first estimate made inside a control step before)."""
+        """Build K(v_x) now if online estimation will need it (JAX calls that must not fall
+        into a control step)."""
         if self.cfg.mode == "online":
             _ = self._k_grid
 

@@ -1,8 +1,11 @@
 """MPC settings from YAML (``data/mpc/*.yaml``): horizon, model, cost, constraints, solver, delay.
 
-Names carry their units (``_s``, ``_m``, ``_mps``, ``_rad``). A missing key takes its default;
-an unknown key, a wrong type or an impossible value is one :class:`MPCConfigError` naming the file
-and the field. ``load_mpc_config("default")`` reads ``data/mpc/default.yaml``.
+Names carry their units (``_s``, ``_m``, ``_mps``, ``_rad``). The defaults are the shipped
+``data/mpc/default.yaml``'s values (that file spells them out with the reasons), so
+``MPCConfig()`` is the default set-up and a file only overrides. A missing key takes its default;
+an unknown key, a wrong type, a value outside a field's choices (:mod:`festgp.mpc.choices`) or an
+impossible value is one :class:`MPCConfigError` naming the file and the field.
+``load_mpc_config("default")`` reads ``data/mpc/default.yaml``.
 """
 
 from __future__ import annotations
@@ -12,8 +15,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from festgp.errors import InputFileError
-from festgp.track.qss import GG_ELLIPSE
-from festgp.yamlconfig import load_config
+from festgp.mpc.choices import (
+    CalibrationMode,
+    CostKind,
+    DelayMode,
+    Feedback,
+    GGEllipse,
+    LateralLimit,
+    Model,
+    QPSolver,
+    ReferencePath,
+)
+from festgp.yamlconfig import check_choices, load_config
 
 MPC_DIR = Path(__file__).resolve().parents[2] / "data" / "mpc"
 
@@ -41,7 +54,7 @@ class Cost:
     et al. 2015). The lag error keeps the path parameter s on the car in both.
     """
 
-    kind: str = "tracking"
+    kind: CostKind = "tracking"
     contour_weight: float = 15.0
     lag_weight: float = 20.0
     speed_weight: float = 1.0
@@ -59,26 +72,26 @@ class Constraints:
     """Bounds; the track, lateral, friction and power limits are soft (slacks), inputs hard."""
 
     accel_min_mps2: float = -10.0
-    accel_max_mps2: float = 6.0
+    accel_max_mps2: float = 8.0
     jerk_max_mps3: float = 80.0
     track_margin_m: float = 1.2
     # Off-tracking: in a corner of curvature kappa the outer front corner, footprint_front_m ahead
     # of the CoG and footprint_half_width_m out, runs about kappa l^2 / 2 outside the CoG's
     # circle; the outer track margin grows by that (OCP.off_tracking; 0: off). Defaults: the
-    # simulator's footprint (festgp.sim.metrics.Footprint: 2.9 x 1.4 m, 0.1 m ahead of the CoG).
+    # simulator's footprint (festgp.sim.metrics.Footprint).
     footprint_front_m: float = 1.55
     footprint_half_width_m: float = 0.7
-    lateral_limit: str = "vy"  # "vy" (m/s) or "slip" (rear slip angle, rad)
+    lateral_limit: LateralLimit = "vy"  # "vy" (m/s) or "slip" (rear slip angle, rad)
     lateral_max: float = 1.5
     friction_usage: float = 0.9
     friction_long_ratio: float = 1.0
     power_limit: bool = True
     stop_decel_mps2: float = 6.0
-    speed_max_mps: float = 0.0  # 0: the car's top speed
+    speed_max_mps: float = 24.0  # 0: the car's top speed
     # v_x <= v_target + speed_over_target_mps at every stage (soft, the stop slack; 0: off). The
     # target speed is a wish in the cost; as a limit too, the plan brakes on the straight for a
     # corner it would otherwise enter too fast to brake in (its friction ellipse left none).
-    speed_over_target_mps: float = 0.0
+    speed_over_target_mps: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -104,12 +117,12 @@ class Reference:
     little to brake with; ``brake-drive`` the driving bound too; ``off``: the friction circle.
     """
 
-    speed_caution: float = 0.75
-    grip_caution: float = 1.0
-    path: str = "centre"
-    racing_line_margin_m: float = 1.5
-    racing_line_outside_margin_m: float = 1.5
-    gg_ellipse: str = "off"
+    speed_caution: float = 1.0
+    grip_caution: float = 0.74
+    path: ReferencePath = "racing-line"
+    racing_line_margin_m: float = 1.2
+    racing_line_outside_margin_m: float = 1.7
+    gg_ellipse: GGEllipse = "brake"
 
 
 @dataclass(frozen=True)
@@ -117,10 +130,10 @@ class Solver:
     """SQP-RTI: iterations per control step, the QP solver and its caps, time budget, fallbacks.
 
     ``qp_solver``: ``piqp`` (proximal interior point, Schwan, Jiang, Kuhn and Jones, "PIQP: a
-    proximal interior-point quadratic programming solver", CDC 2023; 10-20 iterations whatever
-    the active set, so the tail is short) or ``osqp`` (ADMM, warm-started; fast while few
-    bounds are active, hundreds of iterations once the slack and |v_y| rows are). Measured on
-    the QPs of an FSG lap: ``make bench`` (bench/results/bench.json, ``mpc.qp_solvers``).
+    proximal interior-point quadratic programming solver", CDC 2023: an iteration count nearly
+    independent of the active set, so the tail is short) or ``osqp`` (ADMM, warm-started; fast
+    while few bounds are active, many iterations once the slack and |v_y| rows are).
+    ``make bench`` compares them (``mpc.qp_solvers``).
     """
 
     sqp_iterations: int = 1
@@ -133,11 +146,11 @@ class Solver:
     # multiplier has the wrong sign by more than advanced_step_release_tolerance (cost units per
     # row unit) is released; if that needs more than advanced_step_max_changes changes of the
     # active set, the QP is solved instead.
-    feedback: str = "qp"
+    feedback: Feedback = "advanced-step"
     advanced_step_tolerance: float = 1e-4
     advanced_step_release_tolerance: float = 1e-4
     advanced_step_max_changes: int = 60
-    qp_solver: str = "piqp"
+    qp_solver: QPSolver = "piqp"
     piqp_max_iter: int = 40
     piqp_eps_abs: float = 1e-4
     piqp_eps_rel: float = 1e-3
@@ -171,9 +184,9 @@ class Delay:
     much more dead time (:attr:`steering_delay_s`).
     """
 
-    mode: str = "predict"
+    mode: DelayMode = "predict"
     actuation_s: float = 0.15
-    actuator_time_constant_s: float = 0.0
+    actuator_time_constant_s: float = 0.05
     command_index: int = 4  # 0-based: 4 is the thesis's "5th command" (250 ms)
     prediction_dt_s: float = 0.01
     max_pose_age_s: float = 0.5
@@ -225,7 +238,7 @@ class Calibration:
     gain and offset; 1 and 0 on the nominal car), so the layer never undoes a fit.
     """
 
-    mode: str = "off"
+    mode: CalibrationMode = "online"
     gain: float | None = None
     offset_deg: float | None = None
     estimate_gain: bool = False
@@ -252,7 +265,7 @@ def speed_limit_mps(config: MPCConfig, top_speed_mps: float) -> float:
 class MPCConfig:
     """One MPC set-up; ``model`` is ``dynamic`` (Pacejka) or ``linear`` (thesis 5.2.2)."""
 
-    model: str = "dynamic"
+    model: Model = "dynamic"
     rate_hz: float = 20.0
     horizon: Horizon = field(default_factory=Horizon)
     cost: Cost = field(default_factory=Cost)
@@ -266,7 +279,10 @@ class MPCConfig:
     source: str = ""
 
     def replace(self, **sections) -> MPCConfig:
-        """Copy with fields of sections replaced: ``cfg.replace(delay={"mode": "none"})``."""
+        """Copy with fields of sections replaced: ``cfg.replace(delay={"mode": "none"})``.
+
+        A replaced field outside its choices is an :class:`MPCConfigError` that blames the
+        options (``<options>``), not the file the rest came from."""
         changes = {}
         for name, value in sections.items():
             current = getattr(self, name)
@@ -274,30 +290,18 @@ class MPCConfig:
                 value = dataclasses.replace(current, **value)
             changes[name] = value
         out = dataclasses.replace(self, **changes)
+        check_choices(out, OPTIONS, MPCConfigError)
         validate(out, Path(self.source or "<replace>"))
         return out
 
 
-CHOICES = {
-    "model": ("dynamic", "linear"),
-    "cost.kind": ("tracking", "contouring"),
-    "constraints.lateral_limit": ("vy", "slip"),
-    "delay.mode": ("predict", "nth-command", "none"),
-    "solver.qp_solver": ("piqp", "osqp"),
-    "solver.feedback": ("qp", "advanced-step"),
-    "reference.path": ("centre", "racing-line"),
-    "calibration.mode": ("off", "fixed", "online"),
-}
+OPTIONS = Path("<options>")
+"""What an error in the values given to :meth:`MPCConfig.replace` names as its source."""
 
 
 def validate(cfg: MPCConfig, path: Path) -> None:
-    """Raise :class:`MPCConfigError` for impossible values."""
-    for name, options in CHOICES.items():
-        obj = cfg
-        for part in name.split("."):
-            obj = getattr(obj, part)
-        if obj not in options:
-            raise MPCConfigError(path, f"must be one of {list(options)}, got {obj!r}", name)
+    """Raise :class:`MPCConfigError` for values outside their choices or impossible ones."""
+    check_choices(cfg, path, MPCConfigError)
     h, c, s, d, ref = cfg.horizon, cfg.constraints, cfg.solver, cfg.delay, cfg.reference
     cal = cfg.calibration
     checks = {
@@ -316,7 +320,6 @@ def validate(cfg: MPCConfig, path: Path) -> None:
         "constraints.speed_over_target_mps": c.speed_over_target_mps >= 0,
         "reference.speed_caution": 0 < cfg.reference.speed_caution <= 1.2,
         "reference.grip_caution": 0 < cfg.reference.grip_caution <= 1.2,
-        "reference.gg_ellipse": ref.gg_ellipse in GG_ELLIPSE,
         "reference.racing_line_margin_m": 0 <= ref.racing_line_margin_m < 10,
         "reference.racing_line_outside_margin_m": 0 <= ref.racing_line_outside_margin_m < 10,
         "solver.sqp_iterations": s.sqp_iterations >= 1 and s.first_iterations >= 1,

@@ -17,8 +17,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from festgp.control.base import StateEstimate
+from festgp.mpc.config import Delay
 from festgp.mpc.learned import LearnedParams, augmented, vehicle_of
-from festgp.physics.dynamic import IDELTA, dynamic_bicycle
+from festgp.mpc.problem import IA, IDD
+from festgp.physics.dynamic import IDELTA, IR, IVX, dynamic_bicycle
 from festgp.physics.integrators import rk4_step
 
 
@@ -83,12 +86,10 @@ class DelayPredictor:
     """Jitted forward prediction over at most ``max_horizon_s`` in steps of ``dt_s`` (RK4).
 
     The scan runs over the needed steps rounded up to a multiple of ``BUCKET`` (one compiled
-    length per bucket, all compiled by :meth:`warm_up`), not always over the longest horizon: a
-    0.25 s prediction is 32 RK4 steps instead of 80. Buckets of 8: with the actuator lag the
-    segment after the estimate is 20 steps (0.2 s), which a bucket of 16 ran as 32 (FSG: the
-    prediction's p99 0.91 -> 0.80 ms). The vehicle parameters are compiled in as
-    constants; only a GP (LearnedParams) is an argument, so :attr:`params` may be set to an
-    adapted GP on the same vehicle without recompiling.
+    length per bucket, all compiled by :meth:`warm_up`), not always over the longest horizon; a
+    small bucket keeps the short segment after the estimate short. The vehicle parameters are
+    compiled in as constants; only a GP (LearnedParams) is an argument, so :attr:`params` may be
+    set to an adapted GP on the same vehicle without recompiling.
     """
 
     BUCKET = 8
@@ -137,11 +138,10 @@ class DelayPredictor:
         (the wheel-speed v_x and the IMU yaw rate, :class:`festgp.control.base.StateEstimate`):
         the prediction runs to ``time_s``, takes these values there and goes on to
         ``time_s + actuation_s``, instead of integrating the accelerations of the pose's age
-        onto a speed that has them already (on FSG that put the plan's initial v_x tenths of a
-        m/s off the plant's when braking or accelerating). The steering entry of the result is
+        onto a speed that has them already. The steering entry of the result is
         the angle at the wheels then (= the command in force at ``time_s``). Predictions beyond
-        ``max_horizon_s`` are cut (the prediction is then short). One jitted call (two, one per
-        segment, cost 0.05 ms more per FSG step). Returns the state and the seconds predicted.
+        ``max_horizon_s`` are cut (the prediction is then short). One jitted call (two with
+        ``fresh``, one per segment). Returns the state and the seconds predicted.
         """
         x = np.asarray(x_pose, dtype=float)
         t_end = time_s + actuation_s
@@ -168,3 +168,42 @@ class DelayPredictor:
         if fresh and before >= m:  # the measurements' time is the scan's end: replace there
             x[mask] = values[mask]
         return x, total * self.dt
+
+
+def initial_state(
+    est: StateEstimate, cfg: Delay, predictor: DelayPredictor, buffer: CommandBuffer
+) -> tuple[np.ndarray, float]:
+    """The plan's initial state (7,) for the estimate ``est`` and the seconds predicted.
+
+    ``predict``: the state at ``time_s + steering_delay_s`` (:meth:`DelayPredictor.predict`,
+    with the estimate's fresh v_x and r when ``fresh_velocities``), its steering entry the
+    angle last commanded; ``nth-command`` and ``none``: the estimate as it is. An empty
+    ``buffer`` (the first step) starts from the estimate's commanded angle."""
+    if len(buffer.t) == 0:
+        buffer.clear(est.delta_cmd_rad)
+    x0 = est.as_array()
+    if cfg.mode != "predict":
+        return x0, 0.0
+    now = {}  # measured at time_s: taken there, not predicted from the pose
+    if cfg.fresh_velocities:
+        if est.vx_fresh:
+            now[IVX] = est.vx_mps
+        if est.yaw_rate_fresh:
+            now[IR] = est.yaw_rate_radps
+    x0, predicted_s = predictor.predict(
+        x0, est.pose_time_s, est.time_s, cfg.steering_delay_s, buffer, now
+    )
+    x0[IDELTA] = est.delta_cmd_rad
+    return x0, predicted_s
+
+
+def plan_command(
+    z: np.ndarray, w: np.ndarray, delta_cmd_rad: float, cfg: Delay, rate_hz: float
+) -> tuple[float, float]:
+    """(acceleration, steering rate) to send from the plan (z, w): its first input, or with
+    ``nth-command`` (the thesis's work-around for the delay) input ``command_index`` and the
+    rate that reaches that stage's angle from ``delta_cmd_rad`` in one period."""
+    if cfg.mode != "nth-command":
+        return float(w[0, IA]), float(w[0, IDD])
+    k = cfg.command_index
+    return float(w[k, IA]), (float(z[k + 1, IDELTA]) - delta_cmd_rad) * rate_hz

@@ -19,16 +19,15 @@ there is the lateral-acceleration standard deviation
 
     sigma_b = sqrt(max(NIS_b - 1 - z sqrt(2 / n_b), 0) R_b)     (m/s^2; R_b the bin's mean R)
 
-with z = ``significance`` (without it, a perfect model's NIS scatter alone took 4 % of the grip
-in some bins). The map's factor on the friction usage is the law of the GP-variance tightening
+with z = ``significance`` (without it, the NIS scatter of a perfect model alone would lower the
+grip in some bins). The map's factor on the friction usage is the law of the GP-variance tightening
 (:func:`festgp.mpc.uncertainty.friction_factor`): lambda_b = 1 / (1 + k sigma_b / (mu g)), at
 least ``min_factor``.
 
-Why not an extended Kalman filter on a friction scale: measured on the friction drop of
-``data/plants/fest18_friction_drop.yaml``, the signed evidence of a uniform friction scale pointed
-the wrong way in half of the patch (the plant's rear slides under combined slip, which the
-single-track model cannot tell from more front grip), while the NIS rose from 0.4-1.0 to 2.8-4.2
-there and stayed at 0.5-2.0 elsewhere.
+Why not an extended Kalman filter on a friction scale: under combined slip the plant's rear
+slides, which the single-track model cannot tell from more front grip, so the signed evidence of
+a uniform friction scale can point the wrong way inside a low-grip patch; the NIS rises wherever
+the model is wrong, whatever the sign.
 
 The MPC uses the map twice (:meth:`festgp.mpc.controller.MPCController.set_grip`): each stage's
 friction usage is scaled by lambda(s_k), and the target speed is the QSS profile on a road of

@@ -3,9 +3,8 @@ compiled with numba.
 
 The loop makes one active-set change per pass: a back-substitution with the factorised K0, a
 small dense solve with the Schur complement of the bordering columns, and a ratio test over
-every row. In NumPy each pass was some 30 array calls on ~1,400 entries and cost 0.15-0.18 ms
-on the FSG laps (``make bench``: 81 % of the racing-line steps change the active set, up to 30
-times), so the step's p99 was the homotopy's Python overhead. Compiled, it is the arithmetic.
+every row. In NumPy a pass is dozens of small array calls whose interpreter overhead exceeds
+their arithmetic; compiled, only the arithmetic is left.
 
 Conventions (as :class:`festgp.mpc.sensitivity.KKTSensitivity`): the KKT vector is
 ``[x (n); equality multipliers (m); multipliers of M's rows (rows)]``; K0 = P (I + L) D (I + L)' P'
@@ -133,9 +132,8 @@ def homotopy(
 ):  # fmt: skip
     """The homotopy of :meth:`KKTSensitivity.corrected`. Returns (dx, the worst violation of
     the free rows at dx, active-set changes made, whether dx is the QP's step). The workspace
-    (:func:`workspace`, cap = max_changes + 1 columns) is kept by the caller between calls:
-    allocated afresh in every call, the work arrays cost 0.09 ms per call in the control loop
-    (FSG, the median with no active-set change: 0.225 -> 0.132 ms)."""
+    (:func:`workspace`, cap = max_changes + 1 columns) is kept by the caller between calls, so a
+    call in the control loop allocates nothing."""
     rows = mx.shape[0]
     size = rhs_c.shape[0]
     lam0 = n + m
@@ -185,7 +183,7 @@ def homotopy(
         # the end point's violations: free rows past a bound, working multipliers of the
         # wrong sign; the ratio test finds the first one met on the way there
         best_tau, best_r, best_primal, best_up, violated = np.inf, -1, False, False, False
-        for r in range(rows):  # primal candidates first (the order of the NumPy version)
+        for r in range(rows):  # primal candidates first
             if free[r] and (mxl_e[r] < lo[r] - tol or mxl_e[r] > hi[r] + tol):
                 violated = True
                 up = mxl_e[r] > hi[r]

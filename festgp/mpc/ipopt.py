@@ -1,5 +1,5 @@
 """The reference NLP solver: the problem of :mod:`festgp.mpc.problem` solved to convergence by
-CasADi + IPOPT (issue 4: the real-time SQP of :mod:`festgp.mpc.rti` is tested against it).
+CasADi + IPOPT (the real-time SQP of :mod:`festgp.mpc.rti` is tested against it).
 
 The NLP is built once, for fixed vehicle parameters, from the very same ``OCP`` functions with the
 CasADi math namespace (:func:`festgp.physics.ops.casadi_ops`): one CasADi ``Function`` per stage
@@ -18,14 +18,11 @@ Warm start: the primal guess is the caller's (z_bar, w_bar); the multipliers of 
 successful solve are kept and passed back (``shift_duals`` moves them by one stage, ``reset``
 forgets them). Two IPOPT instances share the NLP: a cold one with IPOPT's defaults and a warm one
 (``warm_start_init_point``, small bound pushes and a small initial barrier parameter) used
-whenever multipliers are available. Measured (N = 40, default config, one core of a shared
-2-core machine): cold 70-220 ms (6-21 iterations), warm from the shifted previous solution
-35-60 ms (2-12 iterations), warm from its own solution one iteration (~20 ms).
+whenever multipliers are available; a warm start needs fewer iterations than a cold one.
 
-Construction takes ~0.1 s for N = 40: the mapped stage functions keep the derivatives
-structured. ``expand=True`` (the NLP expanded to SX) solves ~20 % faster but builds in ~3 s;
-``jit=True`` compiles the functions with the system C compiler: ~30 s to build, about 4x faster
-solves.
+The mapped stage functions keep the derivatives structured, so construction is quick.
+``expand=True`` (the NLP expanded to SX) solves faster but builds slower; ``jit=True`` compiles
+the functions with the system C compiler: slow to build, faster solves.
 
 Changing the vehicle parameters means a new NLP: ``solve(..., params=other)`` raises
 :class:`ValueError` rather than silently solving the problem of the build-time parameters.

@@ -28,9 +28,9 @@ sqrt(q_vy) v_y, sqrt(rho_2) slacks] and linear part rho_1 sum(slacks) - q_p dt v
 Constraints h(z_{k+1}, w_k, p) <= 0 or >= 0 (bounds constant across stages): track edges (the
 outer one widened by the footprint's off-tracking in corners, :meth:`OCP.off_tracking`) and the
 lateral limit (|v_y| or |alpha_r|), the friction ellipse per axle and the power limit, all soft
-(power shares the friction slack: as a hard row its linearisation made launch QPs infeasible
-when the plan braked and steered hard at the horizon's end); "can stop before the known path
-ends" v_x^2 / (2 b) <= s_end - (s + e_l) and v_x <= v_max (soft). Inputs and the steering
+(power shares the friction slack: as a hard row its linearisation can make a launch QP
+infeasible when the plan brakes and steers hard at the horizon's end); "can stop before the
+known path ends" v_x^2 / (2 b) <= s_end - (s + e_l) and v_x <= v_max (soft). Inputs and the steering
 angle are hard boxes; the acceleration rate is a linear constraint between stages.
 """
 
@@ -48,10 +48,11 @@ from festgp.physics.integrators import discretize
 from festgp.physics.linear import linear_bicycle
 from festgp.physics.ops import JAX, Ops
 from festgp.physics.params import VehicleParams
+from festgp.physics.state import IDELTA, IPSI, IR, IVX, IVY, IX, IY, NX  # noqa: F401 (z)
 
-NZ, NW, NP, NH = 8, 7, 12, 9
-NV = 7  # vehicle states in z
-IX, IY, IPSI, IVX, IVY, IR, IDELTA, IS = range(NZ)
+NV = NX  # vehicle states in z: the dynamic bicycle's (festgp.physics.state)
+IS = NV  # progress s, appended after them
+NZ, NW, NP, NH = NV + 1, 7, 12, 9
 IA, IDD, IVS, ISIG_T, ISIG_L, ISIG_F, ISIG_S = range(NW)
 PX, PY, PPSI, PKAPPA, PS, PWL, PWR, PV, PSEND, PMARGIN, PLATRED, PFRIC = range(NP)
 NSLACK = 4
@@ -198,7 +199,7 @@ class OCP:
         else:
             lat = slip_angles(x, params, ops)[1]
         fz_f, fz_r = axle_loads(z[IVX], w[IA], params)
-        drag = ae.drag_area_m2 * ae.dynamic_pressure(z[IVX])
+        drag = ae.drag_n(z[IVX])
         fx = ch.mass_kg * w[IA] + drag
         # Friction ellipse per axle on the forces the motion needs (g-g diagram): the lateral
         # force m v_x r split by the static moment balance. Unlike the slip-angle forces it is
@@ -239,6 +240,6 @@ class OCP:
 def _sumsq(r, ops: Ops):
     if ops is JAX:
         return (r * r).sum()
-    import casadi as ca
+    import casadi as ca  # lazy: optional dependency (extra "mpc")
 
     return ca.sumsqr(r)

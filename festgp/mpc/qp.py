@@ -14,8 +14,7 @@ and the exact gradient. Every block keeps its structural zeros, so the pattern n
 solver object is set up once and then only given new numbers (``Px``, ``Ax``, ``q``, ``l``, ``u``).
 
 The model Jacobian pushes only the 7 tangent directions that matter (psi, v_x, v_y, r, delta; a,
-ddelta): the step is invariant to translation (X, Y) and s, v_s enter linearly (profiled: 40
-stages, RK4 with 2 substeps, 0.69 ms with all 9 directions, 0.50 ms with 7).
+ddelta): the step is invariant to translation (X, Y) and s, v_s enter linearly.
 """
 
 from __future__ import annotations
@@ -218,9 +217,9 @@ def make_assembler(ocp: OCP, structure: QPStructure, params):
 
     ``P`` holds the stage parameters p_1..p_N (N, NP). ``info`` has the stage cost and the
     linearisation's dynamics defect (for convergence checks). The vehicle parameters of
-    ``params`` are compiled in as constants (passing their 28 leaves on every call cost 0.27 ms
-    of 1.09 ms); only a GP (LearnedParams) is an argument, so an adapted GP of the same size runs
-    without recompiling. Other vehicle parameters than the built ones raise ``ValueError``.
+    ``params`` are compiled in as constants (not passed as leaves on every call); only a GP
+    (LearnedParams) is an argument, so an adapted GP of the same size runs without recompiling.
+    Other vehicle parameters than the built ones raise ``ValueError``.
     """
     vehicle = vehicle_of(params)
     learned = isinstance(params, LearnedParams)

@@ -6,8 +6,8 @@ Both are set up once and then only given new numbers (same sparsity every step):
   "PIQP: A Proximal Interior-Point Quadratic Programming Solver", IEEE CDC 2023). The x0 and
   dynamics rows go in as equalities, the stage and jerk rows as two-sided inequalities, and the
   input/slack boxes and the steering range as variable bounds. An interior-point method needs
-  about the same number of iterations whatever the active set (12-19 on an FSG lap), which
-  bounds the tail; it cannot be warm-started, and does not need to be.
+  about the same number of iterations whatever the active set, which bounds the tail; it cannot
+  be warm-started, and does not need to be.
 * :class:`OSQPBackend`: OSQP (ADMM), warm-started with the previous duals; cheap while few bounds
   are active, up to its iteration cap once the slack and |v_y| rows are.
 
@@ -19,6 +19,7 @@ inaccurate``, ``capped`` (iteration limit: the iterate and its primal residual a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -34,13 +35,38 @@ class QPOutcome:
     prim_res: float
 
 
+@runtime_checkable
+class QPSolver(Protocol):
+    """A QP solver of the RTI step, set up once for a :class:`festgp.mpc.qp.QPStructure` (built
+    as ``Backend(structure, solver_cfg, budget_s)``) and then given the numbers of each QP
+    ``min 1/2 x'Px + q'x s.t. l <= A x <= u`` (``px``, ``ax``: the data of the structure's
+    fixed patterns) with the time left and the previous duals (None: no warm start)."""
+
+    name: str
+
+    def solve(self, px, q, ax, lo, hi, time_left_s: float, y_warm) -> QPOutcome:
+        """Solve one QP (statuses as in the module docstring)."""
+        ...
+
+
+@runtime_checkable
+class SensitivityQPSolver(QPSolver, Protocol):
+    """A QP solver whose last solution can be carried to a new x0 (the advanced-step feedback,
+    :mod:`festgp.mpc.sensitivity`)."""
+
+    def sensitivity(self):
+        """The last QP's :class:`festgp.mpc.sensitivity.KKTSensitivity`, factorised; None when
+        there is no solved QP or it cannot be factorised."""
+        ...
+
+
 class OSQPBackend:
     """OSQP on the whole constraint matrix ``l <= A x <= u``, warm-started (module docstring)."""
 
     name = "osqp"
 
     def __init__(self, structure, solver_cfg, budget_s: float):
-        import osqp
+        import osqp  # lazy: optional dependency (extra "mpc")
 
         self.st, self.cfg = structure, solver_cfg
         self._S = osqp.SolverStatus
@@ -68,8 +94,8 @@ class OSQPBackend:
             p_mat.data, a_mat.data = px, ax
             self._qp.setup(p_mat, q, a_mat, lo, hi, **self._settings)
         else:
-            # Adaptive rho would otherwise carry over between solves and run away (seen: 1e6),
-            # which makes capped iterates look converged: start every QP from the set rho.
+            # Adaptive rho would otherwise carry over between solves and run away, which makes
+            # capped iterates look converged: start every QP from the set rho.
             self._qp.update_settings(rho=self.cfg.osqp_rho)
             self._qp.update(q=q, l=lo, u=hi, Px=px, Ax=ax)
         self._qp.update_settings(time_limit=max(time_left_s, 1e-4))
@@ -106,7 +132,7 @@ class PIQPBackend:
     name = "piqp"
 
     def __init__(self, structure, solver_cfg, budget_s: float):
-        import piqp
+        import piqp  # lazy: optional dependency (extra "mpc")
 
         del budget_s  # PIQP has no time limit; the caller checks the elapsed time
         self._piqp = piqp
@@ -184,7 +210,7 @@ class PIQPBackend:
         """The last QP's solution, ready to be carried to a new x0 (:class:`KKTSensitivity`,
         factorised at PIQP's final iterate); None if there is no solved QP or it cannot be
         factorised."""
-        from festgp.mpc.sensitivity import KKTSensitivity
+        from festgp.mpc.sensitivity import KKTSensitivity  # lazy: numba (extra "mpc")
 
         if self._solver is None or self._last is None:
             return None
@@ -199,9 +225,9 @@ class PIQPBackend:
         return self._sens
 
 
-BACKENDS = {"piqp": PIQPBackend, "osqp": OSQPBackend}
+BACKENDS: dict[str, type[QPSolver]] = {"piqp": PIQPBackend, "osqp": OSQPBackend}
 
 
-def make_backend(structure, solver_cfg, budget_s: float):
+def make_backend(structure, solver_cfg, budget_s: float) -> QPSolver:
     """The QP solver named by ``solver_cfg.qp_solver``."""
     return BACKENDS[solver_cfg.qp_solver](structure, solver_cfg, budget_s)

@@ -1,6 +1,7 @@
 """Stage parameters p_1..p_N from a track (known track) or its first metres (mapping lap), and
-the path and target-speed car the MPC's reference is built from (:func:`controller_path`,
-:func:`target_car`: the controller and festgp.ablation.bounds share them).
+the path, target-speed car and target speeds the MPC's reference is built from
+(:func:`controller_path`, :func:`target_car`, :func:`speed_target`: the controller and
+festgp.ablation.bounds share them).
 
 The path is sampled at the progress guesses s_bar_k of the shifted previous plan (thesis 5.2.4:
 the MPC gets path points for its horizon). Past the end of what is known (an open track's end, or
@@ -16,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from festgp.control.speed import qss_car_from_params
+from festgp.control.speed import SpeedTarget, qss_car_from_params
 from festgp.errors import TrackFileError
 from festgp.mpc.problem import (
     NP,
@@ -61,7 +62,7 @@ def controller_path(track: Track, config) -> tuple[Track, str]:
 def target_car(params, config) -> QSSCar:
     """The QSS car of the MPC's target speed: ``params``' grip times ``reference.grip_caution``,
     braking and driving within ``constraints.accel_min_mps2`` / ``accel_max_mps2`` (on grip alone
-    the profile braked and drove far harder than the bounds allow on FSG, and the MPC came into
+    the profile would brake and drive harder than the bounds allow, and the MPC would come into
     the corners too fast), on the configured g-g ellipse."""
     c = config.constraints
     car = qss_car_from_params(
@@ -70,6 +71,28 @@ def target_car(params, config) -> QSSCar:
     return dataclasses.replace(
         car, mu=car.mu * config.reference.grip_caution, gg_ellipse=config.reference.gg_ellipse
     )
+
+
+def speed_target(track: Track, car: QSSCar, config, v_max_mps: float, grip=None) -> SpeedTarget:
+    """The MPC's target-speed profile on ``track`` for the QSS ``car`` (:func:`target_car`) at
+    ``reference.speed_caution`` of ``config``, on the road of a grip map if given
+    (:class:`festgp.mpc.grip.GripMap`: mu scaled by its factor along the track)."""
+    mu_scale = None if grip is None else grip.factor(track.s)
+    return SpeedTarget.build(
+        track,
+        car,
+        caution=config.reference.speed_caution,
+        v_max_mps=v_max_mps,
+        mu_scale=mu_scale,
+    )
+
+
+def target_speeds(speed: SpeedTarget, config, s_abs) -> np.ndarray:
+    """Target speed at the absolute arc lengths ``s_abs``: the profile ``speed``, or on a
+    mapping lap (``config.mapping``) its constant target speed."""
+    if config.mapping.enabled:
+        return np.full(len(s_abs), config.mapping.target_speed_mps)
+    return speed.profile(s_abs)
 
 
 def known_path_end(track: Track, s_car: float, mapping_horizon_m: float | None) -> float:

@@ -9,6 +9,9 @@ repeats this (SQP), which converges to the NLP's solution (tested against IPOPT)
 the iteration cap is still used when its primal residual is small (the iterate is feasible to
 that tolerance); a QP that ends after the time budget, and anything else, is reported as a
 failure and left to the controller's fallbacks.
+
+Observers (:meth:`RTISolver.add_observer`) see every preparation, solve and QP with its inputs,
+result and wall time, for studies that record what the loop solved.
 """
 
 from __future__ import annotations
@@ -16,7 +19,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import jax
 import numpy as np
@@ -25,7 +30,7 @@ from festgp.mpc.config import Calibration, Delay, Mapping, Reference, Solver, Un
 from festgp.mpc.learned import LearnedParams
 from festgp.mpc.problem import OCP
 from festgp.mpc.qp import QPStructure, StagePatterns, make_assembler
-from festgp.mpc.qp_backends import make_backend
+from festgp.mpc.qp_backends import QPOutcome, SensitivityQPSolver, make_backend
 
 _CACHE: dict = {}
 
@@ -98,6 +103,26 @@ class RTIResult:
     stats: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class SolverEvent:
+    """One call of :class:`RTISolver`, as its observers see it.
+
+    ``kind``: ``prepare`` (:meth:`RTISolver.prepare`; ``result`` the :class:`PreparedQP`),
+    ``solve`` (:meth:`RTISolver.solve`; ``result`` the :class:`RTIResult`) or ``qp`` (one QP
+    handed to the QP solver, in a preparation or a solve; ``inputs`` ``px, q, ax, lo, hi,
+    time_left_s, y_warm``, ``result`` the :class:`~festgp.mpc.qp_backends.QPOutcome`).
+    ``inputs``: the call's arguments by name (the caller's arrays, not copies); ``ms``: its wall
+    time."""
+
+    kind: Literal["prepare", "solve", "qp"]
+    inputs: dict
+    result: object
+    ms: float
+
+
+Observer = Callable[[SolverEvent], None]
+
+
 class RTISolver:
     """SQP-RTI with a QP solver object set up once (see the module docstring)."""
 
@@ -108,13 +133,37 @@ class RTISolver:
         self.qp = make_backend(self.structure, ocp.config.solver, self._budget_s)
         self._y: np.ndarray | None = None
         self._generation = 0
+        self._observers: list[Observer] = []
         self.advanced_step = ocp.config.solver.feedback == "advanced-step"
-        if self.advanced_step and not hasattr(self.qp, "sensitivity"):
+        if self.advanced_step and not isinstance(self.qp, SensitivityQPSolver):
             raise ValueError("solver.feedback 'advanced-step' needs qp_solver 'piqp'")
         if self.advanced_step:
-            from festgp.mpc.sensitivity import warm_up
+            from festgp.mpc.sensitivity import warm_up  # lazy: numba (extra "mpc")
 
             warm_up()  # the compiled homotopy, before the first step needs it
+
+    # ------------------------------------------------------------------ observers
+    def add_observer(self, fn: Observer) -> Callable[[], None]:
+        """Call ``fn(event)`` after every preparation, solve and QP (:class:`SolverEvent`), in
+        the order added; returns a function that removes it again."""
+        self._observers.append(fn)
+        return lambda: self._observers.remove(fn)
+
+    def _notify(self, kind: str, inputs: dict, result, ms: float) -> None:
+        event = SolverEvent(kind, inputs, result, ms)
+        for fn in tuple(self._observers):
+            fn(event)
+
+    def _solve_qp(self, px, q, ax, lo, hi, time_left_s: float, y_warm) -> QPOutcome:
+        """The QP solver's ``solve``, timed and shown to the observers when there are any."""
+        if not self._observers:
+            return self.qp.solve(px, q, ax, lo, hi, time_left_s, y_warm)
+        t0 = time.perf_counter()
+        res = self.qp.solve(px, q, ax, lo, hi, time_left_s, y_warm)
+        ms = (time.perf_counter() - t0) * 1e3
+        inputs = {"px": px, "q": q, "ax": ax, "lo": lo, "hi": hi}
+        self._notify("qp", {**inputs, "time_left_s": time_left_s, "y_warm": y_warm}, res, ms)
+        return res
 
     def reset(self) -> None:
         """Forget the duals (a new run or a plan that was thrown away)."""
@@ -142,6 +191,7 @@ class RTISolver:
         (the plan's prediction), and its KKT matrix factorised (:mod:`.sensitivity`), so that
         :meth:`solve` only carries that solution to the new x0."""
         t0 = time.perf_counter()
+        inputs = {"zbar": zbar, "wbar": wbar, "pstage": pstage, "a_prev": a_prev, "params": params}
         self._generation += 1
         zbar, wbar = np.array(zbar, dtype=float), np.array(wbar, dtype=float)
         pstage = np.asarray(pstage, dtype=float)
@@ -150,13 +200,16 @@ class RTISolver:
         advanced = None
         if self.advanced_step and all(np.all(np.isfinite(v)) for v in arrays[:3]):
             remaining = self._budget_s - (time.perf_counter() - t0)
-            res = self.qp.solve(*arrays, remaining, None)
+            res = self._solve_qp(*arrays, remaining, None)
             within = time.perf_counter() - t0 <= self._budget_s
             if res.status == "solved" and within and np.all(np.isfinite(res.x)):
                 sens = self.qp.sensitivity()
                 if sens is not None:
                     advanced = AdvancedStep(np.array(res.x), sens, self._generation, res.iterations)
-        return PreparedQP(arrays, float(info["cost"]), advanced)
+        prepared = PreparedQP(arrays, float(info["cost"]), advanced)
+        if self._observers:
+            self._notify("prepare", inputs, prepared, (time.perf_counter() - t0) * 1e3)
+        return prepared
 
     def _advanced_step(self, prepared: PreparedQP, d_x0: np.ndarray):
         """The prepared solution carried to the x0 change ``d_x0``
@@ -241,7 +294,7 @@ class RTISolver:
             if remaining <= 0.0:
                 status, ok = "time budget exceeded", False
                 break
-            res = self.qp.solve(px, q, ax, lo, hi, remaining, self._y)
+            res = self._solve_qp(px, q, ax, lo, hi, remaining, self._y)
             qp_iters += res.iterations
             prim = res.prim_res
             if res.status in ("solved", "solved inaccurate"):
@@ -264,7 +317,7 @@ class RTISolver:
                 break
         if not ok:
             self._y = None
-        return RTIResult(
+        result = RTIResult(
             ok=bool(ok),
             z=z,
             w=w,
@@ -277,3 +330,13 @@ class RTISolver:
             solve_ms=(time.perf_counter() - t0) * 1e3,
             stats=stats,
         )
+        if self._observers:
+            inputs = {"zbar": zbar, "wbar": wbar, "pstage": pstage, "x0": x0, "a_prev": a_prev}
+            inputs |= {"params": params, "iterations": iterations, "tol": tol}
+            self._notify(
+                "solve",
+                {**inputs, "budget_ms": budget_ms, "prepared": prepared},
+                result,
+                result.solve_ms,
+            )
+        return result

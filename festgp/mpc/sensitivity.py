@@ -43,9 +43,8 @@ import scipy.sparse as sp
 from festgp.mpc.homotopy import homotopy, workspace
 
 # -e on the equality and working-row diagonal (quasi-definite, as OSQP's KKT). Unrefined it moves
-# the solution by about e x the multipliers (6e-4 on an MPC plan at 1e-9), and a tinier e loses
-# as much to rounding (2e-4 at 1e-12 on a 14-variable QP); REFINE_STEPS of iterative refinement
-# step against the unregularised system removes the bias (6e-4 -> 2e-7 on that plan).
+# the solution by about e x the multipliers, and a tinier e loses as much to rounding;
+# REFINE_STEPS steps of iterative refinement against the unregularised system remove the bias.
 KKT_REG = 1e-9
 REFINE_STEPS = 1
 MIN_SLACK = 1e-12
@@ -77,7 +76,7 @@ class KKTSensitivity:
     """
 
     def __init__(self, p_pattern, a_eq: sp.csc_matrix, g: sp.csc_matrix, x0_rows, bounded):
-        import qdldl
+        import qdldl  # lazy: optional dependency (extra "mpc")
 
         self._qdldl = qdldl
         n, m, mg = p_pattern.shape[0], a_eq.shape[0], g.shape[0]
@@ -252,7 +251,8 @@ class KKTSensitivity:
 
 def warm_up() -> None:
     """Compile (or load from numba's cache) the homotopy loop now, on a one-variable QP, so
-    that the first control step does not: compiled it takes seconds, loaded 0.1-0.3 s."""
+    that the first control step does not (compiling takes seconds; loading from numba's cache
+    is quicker)."""
     one = sp.csc_matrix(np.ones((1, 1)))
     sens = KKTSensitivity(one, one, one, (0, 1), np.zeros(0, dtype=np.int64))
     res = SimpleNamespace(

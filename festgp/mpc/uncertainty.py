@@ -24,7 +24,7 @@ import numpy as np
 from festgp.gp.predictor import residual_from_state
 from festgp.mpc.config import Uncertainty
 from festgp.mpc.learned import GP_ROWS, LearnedParams, vehicle_of
-from festgp.mpc.problem import IPSI, IR, IVY, NV, OCP
+from festgp.mpc.problem import IPSI, IR, IVY, NV, OCP, PFRIC, PLATRED, PMARGIN
 
 G_MPS2 = 9.81
 
@@ -82,3 +82,20 @@ def tightening(
     ay_std = np.abs(np.asarray(vx, dtype=float)) * std_r
     fric = friction_factor(ay_std, mu_g, cfg.friction_sigmas, cfg.min_friction_factor)
     return margin, lat, fric
+
+
+def tighten_stages(
+    pstage: np.ndarray, stds, vx, cfg: Uncertainty, lateral_max: float, mu_g: float
+) -> dict:
+    """Write the :func:`tightening` of the propagated ``stds`` = (std_ec, std_vy, std_r) into the
+    PMARGIN, PLATRED and PFRIC columns of the stage parameters ``pstage`` (in place); returns
+    the largest standard deviations and the lowest friction factor (the command's info)."""
+    std_ec, std_vy, std_r = stds
+    margin, lat, fric = tightening(std_ec, std_vy, std_r, vx, cfg, lateral_max, mu_g)
+    pstage[:, PMARGIN], pstage[:, PLATRED], pstage[:, PFRIC] = margin, lat, fric
+    return {
+        "gp_std_ec_m": float(np.max(std_ec)),
+        "gp_std_vy_mps": float(np.max(std_vy)),
+        "gp_std_r_radps": float(np.max(std_r)),
+        "gp_friction_factor_min": float(np.min(fric)),
+    }

@@ -4,7 +4,8 @@ No ground-speed sensor works on FEST18: v_y from differences of SLAM positions i
 integrating the model drifts. The filter fuses both (a scalar extended Kalman filter):
 
   predict  v_y <- v_y + dt * f_vy(v_x, v_y, r, delta)   (the dynamic bicycle's v_y', eq. 13, with
-           the measured v_x, IMU yaw rate and rack angle, in explicit substeps of 5 ms because
+           the measured v_x, IMU yaw rate and rack angle, in explicit substeps of at most
+          ``substep_s`` because
            v_y' is stiff; P <- F P F + (q dt)^2, F the chained substep Jacobians)
   update   z = body-frame lateral component of (p_k - p_{k-1}) / (t_k - t_{k-1}), rotated with the
            mean yaw of the two poses; R = 2 sigma_pos^2 / dt^2 (two independent position errors).

@@ -24,6 +24,7 @@ tick of a fault episode, so a caller logs one message per episode, not one per t
 
 from __future__ import annotations
 
+import enum
 import math
 import time
 from collections import Counter
@@ -31,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from festgp.control.base import Command, Controller, StateEstimate
+from festgp.control.base import Command, Controller, Planner, StateEstimate
 from festgp.onboard.lateral_kf import LateralKFConfig, LateralVelocityKF
 from festgp.physics.params import Car
 from festgp.track.geometry import Track
@@ -39,7 +40,8 @@ from festgp.track.geometry import Track
 
 @dataclass(frozen=True)
 class LoopConfig:
-    """Guards and fallbacks of the loop (seconds, m, m/s^2)."""
+    """Guards and fallbacks of the loop (seconds, m, m/s^2). The controller node's parameters
+    of the same names (``lateral_kf.<name>`` for the filter) take these defaults."""
 
     rate_hz: float = 20.0
     pose_timeout_s: float = 0.35
@@ -68,12 +70,19 @@ class LoopConfig:
             raise ValueError(f"invalid loop settings: {', '.join(bad)}")
 
 
+class TickMode(enum.StrEnum):
+    """What a tick sends."""
+
+    DRIVE = "drive"  # the controller's command
+    SAFE = "safe"  # brake and hold the steering
+    IDLE = "idle"  # not active: nothing to send
+
+
 @dataclass(frozen=True)
 class TickOutput:
-    """What one tick decided. ``mode``: ``drive`` (the controller's command), ``safe`` (brake and
-    hold the steering) or ``idle`` (not active: nothing to send)."""
+    """What one tick decided: its :class:`TickMode`, the command, and the fault if any."""
 
-    mode: str
+    mode: TickMode
     accel_mps2: float
     steer_rate_radps: float
     delta_cmd_rad: float
@@ -108,6 +117,7 @@ class ControlLoop:
         track: Track | None = None,
     ):
         self.controller = controller
+        self._planner = isinstance(controller, Planner)  # publishes its plan (once: not per tick)
         self.car = car
         self.config = config or LoopConfig()
         self.kf = LateralVelocityKF(car.params, self.config.lateral_kf)
@@ -287,12 +297,12 @@ class ControlLoop:
         vx = self.pose.vx if self.pose is not None else 0.0
         moving = math.isfinite(vx) and vx > 0.1
         a = -self.config.safe_decel_mps2 if moving else 0.0
-        return TickOutput("safe", a, 0.0, self.delta_cmd, 0.0, fault=reason, new_fault=new)
+        return TickOutput(TickMode.SAFE, a, 0.0, self.delta_cmd, 0.0, fault=reason, new_fault=new)
 
     def tick(self, now_s: float) -> TickOutput:
         """One control period: the controller's command, or a safe one (see the module doc)."""
         if not self.active:
-            return TickOutput("idle", 0.0, 0.0, self.delta_cmd, 0.0)
+            return TickOutput(TickMode.IDLE, 0.0, 0.0, self.delta_cmd, 0.0)
         self.events["ticks"] += 1
         reason = self._why_not_drive(now_s)
         if reason is not None:
@@ -318,7 +328,7 @@ class ControlLoop:
         info = dict(cmd.info)
         if new:
             info["recovered_from"] = recovered
-        plan = getattr(self.controller, "plan_z", None)
+        plan = self.controller.plan_z if self._planner else None
         plan_xy = None if plan is None else np.asarray(plan)[:, :2].copy()
         v_target = max(est.vx_mps + a * period, 0.0)
         if plan is not None and len(plan) > 1:
@@ -327,7 +337,7 @@ class ControlLoop:
             self.events["controller fallback"] += 1
         self.events["drive"] += 1
         return TickOutput(
-            "drive",
+            TickMode.DRIVE,
             a,
             rate,
             self.delta_cmd,
@@ -342,13 +352,12 @@ class ControlLoop:
     def prepare(self) -> float:
         """After a drive tick's command is sent: let the controller prepare its next step (the
         RTI preparation phase of the MPC, :meth:`festgp.mpc.controller.MPCController.prepare`).
-        Returns the milliseconds it took (0 when there is nothing to prepare)."""
-        prepare = getattr(self.controller, "prepare", None)
-        if prepare is None or not self.active or self._fault is not None:
+        Returns the milliseconds it took (0 when inactive or after a fault)."""
+        if not self.active or self._fault is not None:
             return 0.0
         t0 = time.perf_counter()
         try:
-            prepare()
+            self.controller.prepare()
         except Exception:  # the next tick then runs unprepared; never take the loop down
             self.events["prepare exception"] += 1
             return 0.0
@@ -356,8 +365,9 @@ class ControlLoop:
 
     def statistics(self) -> dict:
         out = {"events": dict(sorted(self.events.items()))}
-        if hasattr(self.controller, "statistics"):
-            out["controller"] = self.controller.statistics()
+        stats = self.controller.statistics()
+        if stats:
+            out["controller"] = stats
         return out
 
 

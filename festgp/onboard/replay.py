@@ -7,24 +7,35 @@ loop commanded, at each tick), ``/control/diagnostics`` (mode, fault, solve time
 inputs, so a reviewer sees the inputs and the decisions side by side. When the input bag holds the
 commands that were actually sent, :func:`replay_bag` also reports how far the replayed ones are
 from them (the loop sees the same inputs, not the same history: the plant did not react to the
-replayed commands).
+replayed commands). The output bag is written beside ``out`` and moved into place when the replay
+ends (:func:`festgp.outputs.output_dir`): a replay that fails or is interrupted leaves a bag that
+was at ``out`` as it was.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from pathlib import Path
 
 import numpy as np
 
+from festgp.errors import LogFileError
 from festgp.logs import topics as T
-from festgp.logs.bag import BagRecorder, iter_raw, verify_bag
+from festgp.logs.bag import BAG_FILES, BagRecorder, iter_raw, verify_bag
 from festgp.onboard import messages as M
-from festgp.onboard.loop import ControlLoop
+from festgp.onboard.loop import ControlLoop, TickMode
+from festgp.outputs import check_output, output_dir
 from festgp.stats import percentiles
 
 INPUTS = (T.SLAM_ODOM, T.IMU, T.STEERING)
+
+
+def check_replay_output(bag: str | Path, out: str | Path) -> Path:
+    """Refuse an ``out`` that is, lies inside or holds ``bag``, is a file or under one, or is a
+    folder holding files other than a bag's (:func:`festgp.outputs.check_output`)."""
+    return check_output(out, inputs=(bag,), known=BAG_FILES)
 
 
 def replay_bag(
@@ -41,18 +52,22 @@ def replay_bag(
     ``rack_of(delta_rad) -> rack_m`` fills the rack column of the recorded commands (NaN without
     it); ``progress(done_s, total_s)`` is called once per tick. Returns a summary: ticks by mode,
     the loop's events, the step-time distribution and, when the bag has them, the differences to
-    the recorded commands.
+    the recorded commands. ``out`` is replaced only when the replay succeeds; without
+    ``overwrite`` an existing bag there is an error.
     """
     bag = Path(bag)
+    if out:
+        path = check_replay_output(bag, out)
+        if not overwrite and path.exists() and any(path.iterdir()):
+            raise LogFileError(out, "already exists; refusing to overwrite a run log")
     verify_bag(bag)
     rate = loop.config.rate_hz
     period = 1.0 / rate
     recorded = []
-    rec = BagRecorder(out, metadata={"replay_of": str(bag)}, overwrite=overwrite) if out else None
-    loop.activate()
+    rec = None
     next_tick = None
     t_first = t_last = None
-    modes = {"drive": 0, "safe": 0, "idle": 0}
+    modes = {str(m): 0 for m in TickMode}
     ticks = []
     step_ms = []
 
@@ -69,14 +84,19 @@ def replay_bag(
                 rec.command(next_tick, o.accel_mps2, o.steer_rate_radps, o.delta_cmd_rad, rack)
                 rec.diagnostics(
                     next_tick,
-                    {"mode": o.mode, "fault": o.fault or "", "solve_ms": float(o.solve_ms)},
-                    level=0 if o.mode == "drive" else 2,
+                    {"mode": str(o.mode), "fault": o.fault or "", "solve_ms": float(o.solve_ms)},
+                    level=0 if o.mode == TickMode.DRIVE else 2,
                 )
             if progress is not None:
                 progress(next_tick - t_first, None)
             next_tick += period
 
-    try:
+    with contextlib.ExitStack() as outputs:
+        if out:
+            work = outputs.enter_context(output_dir(out, inputs=(bag,), known=BAG_FILES))
+            rec = BagRecorder(work, metadata={"replay_of": str(bag)}, overwrite=True)
+            outputs.enter_context(rec)  # closed first: finalised (aborted on an error), then moved
+        loop.activate()
         for topic, log_ns, msg in iter_raw(bag, (*INPUTS, T.COMMAND)):
             t = log_ns * 1e-9
             if t_first is None:
@@ -102,9 +122,6 @@ def replay_bag(
                         M.joint_value(msg, T.COMMAND_FIELDS[1]),
                     )
                 )
-    finally:
-        if rec is not None:
-            rec.close()
     summary = {
         "bag": str(bag),
         "duration_s": (t_last - t_first) if t_first is not None else 0.0,

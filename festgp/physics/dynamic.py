@@ -16,6 +16,8 @@ input
 1      ddelta       rad/s     steering rate
 =====  ===========  ========  ============================================
 
+The indices are defined once in :mod:`festgp.physics.state`.
+
 Body-frame single-track equations (thesis eqs. 9-14; the thesis's v_x' = a drops the last two
 terms of v_x', kept here for consistency at large steering angles):
     X' = v_x cos psi - v_y sin psi,     Y' = v_x sin psi + v_y cos psi,     psi' = r
@@ -38,22 +40,35 @@ from __future__ import annotations
 
 from festgp.physics.ops import JAX, Ops
 from festgp.physics.params import VehicleParams
-
-STATE_NAMES = ("X", "Y", "psi", "vx", "vy", "r", "delta")
-INPUT_NAMES = ("a", "ddelta")
-NX, NU = 7, 2
-IX, IY, IPSI, IVX, IVY, IR, IDELTA = range(NX)
-IA, IDDELTA = range(NU)
+from festgp.physics.state import IA, IDDELTA, IDELTA, IPSI, IR, IVX, IVY
 
 
-def axle_loads(vx_mps, a_mps2, params: VehicleParams):
-    """Front and rear axle vertical loads (N): static + downforce (+ longitudinal transfer)."""
+def axle_loads(
+    vx_mps,
+    a_mps2,
+    params: VehicleParams,
+    *,
+    downforce: bool = True,
+    longitudinal_transfer: bool | None = None,
+):
+    """Front and rear axle vertical loads (N): static split m g l_r / L and m g l_f / L, the
+    downforce 0.5 rho C_L A v^2 at the centre of pressure and the longitudinal transfer
+    m a h / L (front to rear for a > 0).
+
+    ``downforce`` and ``longitudinal_transfer`` (default: the model setting) switch the two
+    terms; a double-track model adds its lateral transfer per wheel on top.
+    """
     ch, ae, st = params.chassis, params.aero, params.settings
+    if longitudinal_transfer is None:
+        longitudinal_transfer = st.longitudinal_load_transfer
     weight = ch.mass_kg * st.gravity_mps2
-    downforce = ae.downforce_area_m2 * ae.dynamic_pressure(vx_mps)
-    fz_f = weight * ch.lr_m / ch.wheelbase_m + downforce * ae.cop_front_fraction
-    fz_r = weight * ch.lf_m / ch.wheelbase_m + downforce * (1.0 - ae.cop_front_fraction)
-    if st.longitudinal_load_transfer:
+    fz_f = weight * ch.lr_m / ch.wheelbase_m
+    fz_r = weight * ch.lf_m / ch.wheelbase_m
+    if downforce:
+        lift = ae.downforce_area_m2 * ae.dynamic_pressure(vx_mps)
+        fz_f = fz_f + lift * ae.cop_front_fraction
+        fz_r = fz_r + lift * (1.0 - ae.cop_front_fraction)
+    if longitudinal_transfer:
         transfer = ch.mass_kg * a_mps2 * ch.cog_height_m / ch.wheelbase_m
         fz_f, fz_r = fz_f - transfer, fz_r + transfer
     return fz_f, fz_r

@@ -64,3 +64,25 @@ def rollout(step: Callable, x0, us, params):
 
     _, xs = jax.lax.scan(body, x0, us)
     return jax.numpy.concatenate([x0[None], xs], axis=0)
+
+
+def forced_rollout(step: Callable, x0, us, params, *, index=None, forced=None, output=None):
+    """A rollout under logged (forced) inputs, by lax.scan: outputs y_0..y_N, shape (N+1, ...).
+
+    Before step k the state component ``index`` is set to the logged value ``forced[k]`` (shape
+    (N,)): a state the model would integrate, such as the steering angle, held to what was
+    measured or commanded; then x_{k+1} = step(x_k, u_k, params) with u_k = ``us[k]``.
+    ``output(x)`` is what is kept of each state (default: the state). With ``index`` None this is
+    :func:`rollout`. Vectorise over rollouts with ``jax.vmap``.
+    """
+    keep = (lambda x: x) if output is None else output
+
+    def body(x, inp):
+        u, value = inp
+        if index is not None:
+            x = x.at[index].set(value)
+        x_next = step(x, u, params)
+        return x_next, keep(x_next)
+
+    _, ys = jax.lax.scan(body, x0, (us, None if index is None else forced))
+    return jax.numpy.concatenate([keep(x0)[None], ys], axis=0)

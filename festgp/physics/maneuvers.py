@@ -103,10 +103,10 @@ def plot_constant_steer(result: ConstantSteerResult, path, understeer_gradient=N
 
     ``understeer_gradient`` (rad s^2/m, scalar or one per speed) draws the linear theory K a_y.
     """
-    import matplotlib
+    import matplotlib  # lazy: plotting only
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: plotting only
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.8))
     for i, v in enumerate(result.speed_mps):

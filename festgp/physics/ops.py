@@ -97,7 +97,7 @@ NUMPY = Ops(
 
 
 def _casadi_ops() -> Ops:
-    import casadi as ca
+    import casadi as ca  # lazy: optional dependency (extra "mpc")
 
     return Ops(
         name="casadi",

@@ -22,8 +22,10 @@ import yaml
 
 from festgp.errors import ParameterFileError
 from festgp.physics.steering import AckermannTable, load_ackermann_table
-from festgp.physics.tyre import LinearTyre, MF52Lateral, SimplePacejka, TyreModel
+from festgp.physics.tir import read_tir
+from festgp.physics.tyre import TYRE_LAWS, TyreModel
 from festgp.pytree import pytree_dataclass, static
+from festgp.yamlconfig import safe_load
 
 GRAVITY_MPS2 = 9.81
 
@@ -60,6 +62,15 @@ class Aero:
     def dynamic_pressure(self, v_mps):
         """q = 0.5 rho v^2 (Pa)."""
         return 0.5 * self.air_density_kgpm3 * v_mps * v_mps
+
+    def drag_n(self, v_mps):
+        """Aerodynamic drag (N) at speed ``v_mps``: :func:`drag_force_n`."""
+        return drag_force_n(self.drag_area_m2, self.air_density_kgpm3, v_mps)
+
+
+def drag_force_n(drag_area_m2, air_density_kgpm3, v_mps):
+    """Aerodynamic drag F = (C_D A) 0.5 rho v^2 (N), the one definition every model uses."""
+    return drag_area_m2 * (0.5 * air_density_kgpm3 * v_mps * v_mps)
 
 
 @pytree_dataclass
@@ -192,22 +203,8 @@ _SCHEMA: dict[str, dict[str, str]] = {
     },
 }
 
-_TYRE_SCHEMA: dict[str, dict[str, str]] = {
-    "mf52": {
-        "fnomin": "N",
-        "pcy1": "-",
-        "pdy1": "-",
-        "pdy2": "-",
-        "pey1": "-",
-        "pey2": "-",
-        "pky1": "-",
-        "pky2": "-",
-        "lmuy": "-",
-    },
-    "simple": {"b": "1/rad", "c": "-", "mu": "-", "e": "-"},
-    "linear": {"cornering_stiffness": "N/rad"},
-    "tir": {"file": "file", "lmuy": "-"},
-}
+_TIR_SCHEMA = {"file": "file", "lmuy": "-"}
+"""A tyre section ``model: tir``: a ``.tir`` property file (MF 5.2), its LMUY optionally set."""
 
 
 class _Reader:
@@ -224,7 +221,7 @@ class _Reader:
         raw = doc.get(name)
         if not isinstance(raw, dict):
             raise self.fail(name, "missing section (expected a mapping of {value, unit, source})")
-        unknown = sorted(set(raw) - set(schema))
+        unknown = sorted(set(raw) - set(schema), key=str)
         if unknown:
             raise self.fail(
                 f"{name}.{unknown[0]}", f"unknown key; expected one of {sorted(schema)}"
@@ -265,48 +262,76 @@ class _Reader:
                 raise self.fail(field, f"unit '{given}' is not '{unit}' (nor convertible to it)")
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise self.fail(field, f"expected a number, got {value!r}")
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the float range
+            raise self.fail(
+                field, f"value must be finite, got an integer of {len(str(abs(value)))} digits"
+            ) from None
         if not math.isfinite(value):
             raise self.fail(field, f"value must be finite, got {value!r}")
-        return float(value) * factor
+        return value * factor
 
     def tyre(self, doc: dict, name: str) -> TyreModel:
         raw = doc.get(name)
         if not isinstance(raw, dict) or "model" not in raw:
             raise self.fail(name, "missing tyre section with a 'model' entry")
         model = self.entry(f"{name}.model", raw["model"], "str")
-        if model not in _TYRE_SCHEMA:
-            raise self.fail(
-                f"{name}.model", f"unknown tyre model {model!r}; use {list(_TYRE_SCHEMA)}"
-            )
+        models = [*TYRE_LAWS, "tir"]
+        if model not in models:
+            raise self.fail(f"{name}.model", f"unknown tyre model {model!r}; use {models}")
         fields = {k: v for k, v in raw.items() if k != "model"}
-        v = self.section({name: fields}, name, _TYRE_SCHEMA[model], optional=("lmuy",))
-        if model == "mf52":
-            coeffs = {k: v[k] for k in ("pcy1", "pdy1", "pdy2", "pey1", "pey2", "pky1", "pky2")}
-            tyre = MF52Lateral(**coeffs, lmuy=v.get("lmuy", 1.0), fz0_n=v["fnomin"])
-        elif model == "simple":
-            tyre = SimplePacejka(b=v["b"], c=v["c"], mu=v["mu"], e=v["e"])
-        elif model == "linear":
-            tyre = LinearTyre(cornering_stiffness_n_per_rad=v["cornering_stiffness"])
-        else:
-            from festgp.physics.tir import read_tir
-
+        if model == "tir":
+            v = self.section({name: fields}, name, _TIR_SCHEMA, optional=("lmuy",))
             tyre = read_tir(self.path.parent / v["file"]).tyre
             if "lmuy" in v:
                 tyre = dataclasses.replace(tyre, lmuy=v["lmuy"])
-        self._check_tyre(name, tyre)
+        else:  # a registered law (festgp.physics.tyre.TYRE_LAWS)
+            law = TYRE_LAWS[model]
+            schema = {key: unit for key, (_, unit) in law.keys.items()}
+            tyre = law.build(self.section({name: fields}, name, schema, optional=law.optional))
+        if (why := tyre.invalid()) is not None:
+            raise self.fail(name, why)
         return tyre
 
-    def _check_tyre(self, name: str, tyre: TyreModel) -> None:
-        if isinstance(tyre, MF52Lateral):
-            if tyre.pdy1 <= 0 or tyre.pky1 <= 0 or tyre.pky2 <= 0 or tyre.pcy1 <= 0:
-                raise self.fail(
-                    name, "MF 5.2 needs PCY1, PDY1, PKY1, PKY2 > 0 (festgp sign convention)"
-                )
-        elif isinstance(tyre, SimplePacejka):
-            if tyre.b <= 0 or tyre.c <= 0 or tyre.mu <= 0:
-                raise self.fail(name, "simple magic formula needs B, C, mu > 0")
-        elif tyre.cornering_stiffness_n_per_rad <= 0:
-            raise self.fail(name, "linear tyre needs a positive cornering stiffness")
+
+# Plausible ranges (SI) of a small racing car: a value outside is a typing or unit slip (a mass in
+# grams, a CoG height in cm, a top speed in km/h written as m/s), refused with the range.
+PLAUSIBLE: dict[str, tuple[float, float, str]] = {
+    "chassis.mass": (50.0, 2000.0, "kg"),
+    "chassis.yaw_inertia": (5.0, 5000.0, "kg m^2"),
+    "chassis.wheelbase": (0.5, 5.0, "m"),
+    "chassis.track_width": (0.3, 3.0, "m"),
+    "chassis.cog_height": (0.05, 1.5, "m"),
+    "chassis.wheel_radius": (0.05, 1.0, "m"),
+    "steering.dead_time": (0.0, 1.0, "s"),
+    "drivetrain.top_speed": (1.0, 60.0, "m/s"),
+    "localization.latency": (0.0, 2.0, "s"),
+}
+FRICTION_RANGE = (0.05, 4.0)
+"""Peak friction coefficient mu_y of a tyre at its static load (asphalt, slicks, test belts)."""
+
+
+def _check_range(r: _Reader, field: str, value: float) -> None:
+    lo, hi, unit = PLAUSIBLE[field]
+    if not lo <= value <= hi:
+        raise r.fail(
+            field, f"{value:g} {unit} is outside the plausible range [{lo:g}, {hi:g}] {unit}"
+        )
+
+
+def _check_friction(r: _Reader, name: str, tyre: TyreModel, fz_n: float) -> None:
+    lmuy = getattr(tyre, "lmuy", None)
+    if lmuy is not None and not lmuy > 0:
+        raise r.fail(f"{name}.lmuy", f"friction scaling must be positive, got {lmuy:g}")
+    mu = float(tyre.peak_factor(fz_n)) / fz_n
+    lo, hi = FRICTION_RANGE
+    if math.isfinite(mu) and not lo <= mu <= hi:
+        raise r.fail(
+            name,
+            f"peak friction mu_y {mu:.3g} at the static load {fz_n:.0f} N is outside the "
+            f"plausible range [{lo:g}, {hi:g}]",
+        )
 
 
 def load_car(path: str | Path = DEFAULT_CAR_FILE) -> Car:
@@ -317,7 +342,7 @@ def load_car(path: str | Path = DEFAULT_CAR_FILE) -> Car:
     """
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = safe_load(path.read_text())
     except OSError as exc:
         raise ParameterFileError(path, f"cannot read file ({exc.strerror})") from None
     except yaml.YAMLError as exc:
@@ -325,7 +350,7 @@ def load_car(path: str | Path = DEFAULT_CAR_FILE) -> Car:
     if not isinstance(doc, dict):
         raise ParameterFileError(path, "expected a mapping at the top level")
     known = {"name", "tyre_front", "tyre_rear", *_SCHEMA}
-    unknown = sorted(set(doc) - known)
+    unknown = sorted(set(doc) - known, key=str)
     if unknown:
         raise ParameterFileError(path, f"unknown section; expected {sorted(known)}", unknown[0])
 
@@ -352,6 +377,18 @@ def load_car(path: str | Path = DEFAULT_CAR_FILE) -> Car:
     }.items():
         if value <= 0:
             raise r.fail(field, f"must be positive, got {value}")
+    for field, value in {
+        "chassis.mass": ch["mass"],
+        "chassis.yaw_inertia": ch["yaw_inertia"],
+        "chassis.wheelbase": ch["wheelbase"],
+        "chassis.track_width": ch["track_width"],
+        "chassis.cog_height": ch["cog_height"],
+        "chassis.wheel_radius": ch["wheel_radius"],
+        "steering.dead_time": st["dead_time"],
+        "drivetrain.top_speed": dt["top_speed"],
+        "localization.latency": lo["latency"],
+    }.items():
+        _check_range(r, field, value)
     if not 0.0 < ch["front_weight_fraction"] < 1.0:
         raise r.fail("chassis.front_weight_fraction", "must lie strictly between 0 and 1")
     if not 0.0 <= ae["centre_of_pressure_front_fraction"] <= 1.0:
@@ -402,11 +439,15 @@ def load_car(path: str | Path = DEFAULT_CAR_FILE) -> Car:
     name = doc.get("name", path.stem)
     if not isinstance(name, str):
         raise r.fail("name", f"expected a string, got {name!r}")
+    tyre_front, tyre_rear = r.tyre(doc, "tyre_front"), r.tyre(doc, "tyre_rear")
+    axle_g = GRAVITY_MPS2 * ch["mass"] / 2.0  # static per-tyre load = axle_g * axle fraction
+    _check_friction(r, "tyre_front", tyre_front, axle_g * ch["front_weight_fraction"])
+    _check_friction(r, "tyre_rear", tyre_rear, axle_g * (1.0 - ch["front_weight_fraction"]))
     params = VehicleParams(
         chassis=chassis,
         aero=aero,
-        tyre_front=r.tyre(doc, "tyre_front"),
-        tyre_rear=r.tyre(doc, "tyre_rear"),
+        tyre_front=tyre_front,
+        tyre_rear=tyre_rear,
         steering=SteeringCalibration(offset_rad=st["offset"], gain=st["gain"]),
         limits=limits,
         settings=settings,

@@ -64,6 +64,12 @@ class AckermannTable:
         """The bicycle angle (rad) at full rack travel: the steering range of the models."""
         return float(self._bicycle_grid(track_width_m, wheelbase_m)[1][-1])
 
+    def inverse_nodes(self, track_width_m: float, wheelbase_m: float):
+        """(bicycle angle rad, rack travel m) nodes of :meth:`rack_from_bicycle` over the full
+        travel, right turns mirrored: interpolate in them for the inverse map."""
+        rack, delta = self._bicycle_grid(track_width_m, wheelbase_m)
+        return np.concatenate([-delta[:0:-1], delta]), np.concatenate([-rack[:0:-1], rack])
+
     def rack_from_bicycle(self, track_width_m: float, wheelbase_m: float):
         """The inverse map bicycle angle (rad) -> rack travel (m) for command output.
 
@@ -71,9 +77,7 @@ class AckermannTable:
         the piecewise-linear table is below 1e-6 m) and inverted by interpolation, mirrored for
         negative angles and clamped at full travel; piecewise linear, differentiable at zero.
         """
-        rack, delta = self._bicycle_grid(track_width_m, wheelbase_m)
-        rack_j = jnp.asarray(np.concatenate([-rack[:0:-1], rack]))
-        delta_j = jnp.asarray(np.concatenate([-delta[:0:-1], delta]))
+        delta_j, rack_j = (jnp.asarray(a) for a in self.inverse_nodes(track_width_m, wheelbase_m))
 
         def inverse(delta_rad):
             return jnp.interp(delta_rad, delta_j, rack_j)

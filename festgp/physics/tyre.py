@@ -7,15 +7,50 @@ vertical load ``fz`` (N) is positive in compression. ``.tir`` files and TTC rig 
 conventions; their readers convert at the boundary (:mod:`festgp.physics.tir`,
 :mod:`festgp.physics.tyre_rig`).
 
-Each law is a PyTree dataclass with ``lateral_force(alpha, fz, ops)``, ``cornering_stiffness(fz)``
-(dF_y/dalpha at alpha = 0, N/rad) and ``peak_factor(fz)`` (D, N), so vehicle models can take any of
-them for the front and rear axle.
+Each law is a PyTree dataclass with the methods of :class:`TyreLaw` (``lateral_force``,
+``cornering_stiffness`` dF_y/dalpha at alpha = 0 in N/rad, ``peak_factor`` D in N, ``friction``
+mu_y, ``invalid``), so vehicle models can take any of them for the front and rear axle. Each is
+registered in :data:`TYRE_LAWS` (:class:`TyreLawSpec`: its YAML model name, its YAML keys with
+their attributes and units, its fit-able cornering-stiffness and friction attributes), which the
+vehicle-file loader (:mod:`festgp.physics.params`), system identification
+(:mod:`festgp.sysid.params`) and its YAML writer (:mod:`festgp.sysid.yamlio`) read: a new law is
+one class and one :func:`register_tyre_law` call.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
 from festgp.physics.ops import JAX, Ops
 from festgp.pytree import pytree_dataclass, replace, static
+
+
+@runtime_checkable
+class TyreLaw(Protocol):
+    """What the vehicle models, the speed targets and the loaders need of a lateral tyre law."""
+
+    def lateral_force(self, alpha, fz, ops: Ops = JAX):
+        """F_y (N) at slip angle ``alpha`` (rad) and vertical load ``fz`` (N)."""
+        ...
+
+    def cornering_stiffness(self, fz):
+        """dF_y/dalpha at alpha = 0 (N/rad)."""
+        ...
+
+    def peak_factor(self, fz):
+        """The peak lateral force D (N); infinite for a law without a friction limit."""
+        ...
+
+    def friction(self, fz):
+        """The friction coefficient mu_y = D / F_z; infinite for a law without one."""
+        ...
+
+    def invalid(self) -> str | None:
+        """Why the coefficients are impossible (festgp sign convention), or None."""
+        ...
 
 
 def magic_formula(alpha, b, c, d, e, ops: Ops = JAX):
@@ -43,6 +78,14 @@ class LinearTyre:
     def peak_factor(self, fz):
         return float("inf") + 0.0 * fz
 
+    def friction(self, fz):
+        return float("inf") + 0.0 * fz
+
+    def invalid(self) -> str | None:
+        if not self.cornering_stiffness_n_per_rad > 0:
+            return "linear tyre needs a positive cornering stiffness"
+        return None
+
 
 @pytree_dataclass
 class SimplePacejka:
@@ -64,6 +107,14 @@ class SimplePacejka:
 
     def peak_factor(self, fz):
         return self.mu * fz
+
+    def friction(self, fz):
+        return self.mu + 0.0 * fz
+
+    def invalid(self) -> str | None:
+        if not (self.b > 0 and self.c > 0 and self.mu > 0):
+            return "simple magic formula needs B, C, mu > 0"
+        return None
 
 
 @pytree_dataclass
@@ -111,19 +162,115 @@ class MF52Lateral:
         b = self.cornering_stiffness(fz, ops) / (self.pcy1 * d)
         return magic_formula(alpha, b, self.pcy1, d, self.curvature_factor(fz, ops), ops)
 
+    def invalid(self) -> str | None:
+        if not (self.pdy1 > 0 and self.pky1 > 0 and self.pky2 > 0 and self.pcy1 > 0):
+            return "MF 5.2 needs PCY1, PDY1, PKY1, PKY2 > 0 (festgp sign convention)"
+        return None
 
-TyreModel = LinearTyre | SimplePacejka | MF52Lateral
+
+@dataclass(frozen=True)
+class TyreLawSpec:
+    """A tyre law as the vehicle YAML files and system identification see it.
+
+    ``model``: the YAML ``model`` name; ``keys``: YAML key -> (attribute, SI unit) in file order
+    (``-`` dimensionless); ``optional``: keys a file may leave out (the attribute's default);
+    ``stiffness`` / ``peak``: the attributes system identification scales for the cornering
+    stiffness and the friction (None: the law has none); ``file_models``: other YAML model names
+    that load into this law (a property file, e.g. ``tir`` for MF 5.2)."""
+
+    model: str
+    cls: type
+    keys: Mapping[str, tuple[str, str]]
+    optional: tuple[str, ...] = ()
+    stiffness: str | None = None
+    peak: str | None = None
+    file_models: tuple[str, ...] = ()
+
+    def key_of(self, attribute: str) -> tuple[str, str]:
+        """(YAML key, SI unit) of an attribute."""
+        for key, (attr, unit) in self.keys.items():
+            if attr == attribute:
+                return key, unit
+        raise KeyError(f"{self.cls.__name__} has no YAML key for {attribute!r}")
+
+    def build(self, values: Mapping[str, float]) -> TyreLaw:
+        """The law from ``{YAML key: value in SI units}`` (optional keys may be absent)."""
+        return self.cls(**{self.keys[k][0]: v for k, v in values.items()})
 
 
-def scaled_friction(tyre: TyreModel, scale) -> TyreModel:
-    """The same tyre on a road of ``scale`` x the grip: MF 5.2 scales LMUY (D_y; K_y stays, so
-    B_y = K_y / (C_y D_y) grows), the simple magic formula its mu; a linear tyre has no friction
-    limit and is returned as it is (the simulator's friction patches)."""
-    if isinstance(tyre, MF52Lateral):
-        return replace(tyre, lmuy=tyre.lmuy * scale)
-    if isinstance(tyre, SimplePacejka):
-        return replace(tyre, mu=tyre.mu * scale)
-    return tyre
+TYRE_LAWS: dict[str, TyreLawSpec] = {}
+"""YAML model name -> :class:`TyreLawSpec`, in registration order."""
+
+
+def register_tyre_law(spec: TyreLawSpec) -> TyreLawSpec:
+    """Add a tyre law to :data:`TYRE_LAWS` (one model name and one class per law)."""
+    if spec.model in TYRE_LAWS or any(s.cls is spec.cls for s in TYRE_LAWS.values()):
+        raise ValueError(f"tyre law {spec.model!r} ({spec.cls.__name__}) is registered already")
+    if not (isinstance(spec.cls, type) and issubclass(spec.cls, TyreLaw)):
+        raise TypeError(f"{spec.cls!r} does not implement TyreLaw")
+    TYRE_LAWS[spec.model] = spec
+    return spec
+
+
+def tyre_law(tyre) -> TyreLawSpec:
+    """The registry entry of a tyre object (by its exact class)."""
+    for spec in TYRE_LAWS.values():
+        if type(tyre) is spec.cls:
+            return spec
+    raise TypeError(f"{type(tyre).__name__} is not a registered tyre law ({list(TYRE_LAWS)})")
+
+
+register_tyre_law(
+    TyreLawSpec(
+        "mf52",
+        MF52Lateral,
+        {
+            "fnomin": ("fz0_n", "N"),
+            **{k: (k, "-") for k in ("pcy1", "pdy1", "pdy2", "pey1", "pey2", "pky1", "pky2")},
+            "lmuy": ("lmuy", "-"),
+        },
+        optional=("lmuy",),
+        stiffness="pky1",
+        peak="lmuy",
+        file_models=("tir",),
+    )
+)
+register_tyre_law(
+    TyreLawSpec(
+        "simple",
+        SimplePacejka,
+        {"b": ("b", "1/rad"), "c": ("c", "-"), "mu": ("mu", "-"), "e": ("e", "-")},
+        stiffness="b",
+        peak="mu",
+    )
+)
+register_tyre_law(
+    TyreLawSpec(
+        "linear",
+        LinearTyre,
+        {"cornering_stiffness": ("cornering_stiffness_n_per_rad", "N/rad")},
+        stiffness="cornering_stiffness_n_per_rad",
+    )
+)
+
+TyreModel = TyreLaw
+"""The type of a vehicle's tyre fields: any registered :class:`TyreLaw`."""
+
+
+def scaled_friction(tyre: TyreLaw, scale) -> TyreLaw:
+    """The same tyre on a road of ``scale`` x the grip: its registered friction attribute scaled
+    (MF 5.2 LMUY: D_y; K_y stays, so B_y = K_y / (C_y D_y) grows; the simple magic formula's
+    mu); a law without one (linear) is returned as it is (the simulator's friction patches)."""
+    peak = tyre_law(tyre).peak
+    if peak is None:
+        return tyre
+    return replace(tyre, **{peak: getattr(tyre, peak) * scale})
+
+
+def finite_friction(tyre: TyreLaw, fz) -> float | None:
+    """mu_y of a tyre at load ``fz`` (N) as a float, or None for a law without a limit."""
+    mu = float(tyre.friction(fz))
+    return mu if math.isfinite(mu) else None
 
 
 HOOSIER_R25B_12PSI = MF52Lateral(1.0, 2.93, 0.0, -0.59, 0.74, 60.66, 2.641, 1.0, fz0_n=667.0)

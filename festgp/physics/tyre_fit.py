@@ -231,9 +231,9 @@ def fit_mf52(
 
 def plot_fit(tests: list[RigTest], result: FitResult, path: str | Path) -> Path:
     """PNG of the data (dots) and the fitted curves (lines), one colour per load; returns path."""
-    import matplotlib
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    import matplotlib  # lazy: plotting only
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # lazy: plotting only
+    from matplotlib.figure import Figure  # lazy: plotting only
 
     path = Path(path)
     fig = Figure(figsize=(7.0, 4.5), dpi=110)

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.io import loadmat, savemat
+from scipy.io.matlab import MatReadError
 
 from festgp.errors import RigDataError
 from festgp.physics.ops import NUMPY
@@ -204,8 +206,6 @@ def _read_text(path: Path) -> RigData:
 
 def _read_mat(path: Path) -> RigData:
     """MATLAB file with ET, SA, FY, FZ, P, IA as (column) vectors, as the TTC .mat files."""
-    from scipy.io import loadmat
-    from scipy.io.matlab import MatReadError
 
     try:
         mat = loadmat(path)
@@ -247,7 +247,6 @@ def write_rig_csv(path: str | Path, data: RigData) -> Path:
 
 def write_rig_mat(path: str | Path, data: RigData) -> Path:
     """Write ``data`` as a MATLAB file with one column vector per channel (TTC .mat layout)."""
-    from scipy.io import savemat
 
     path = Path(path)
     savemat(path, {name: data.channel(name).reshape(-1, 1) for name in CHANNELS})

@@ -38,35 +38,48 @@ from visualization_msgs.msg import MarkerArray
 
 from festgp.can.bus import CanConfig
 from festgp.can.output import CommandSender, DriveCommand
+from festgp.errors import InputFileError
+from festgp.factory import GP_CONTROLLERS, MPC_CONTROLLERS, make_controller
 from festgp.logs import topics as T
+from festgp.mpc.config import Delay
 from festgp.onboard import messages as M
-from festgp.onboard.lateral_kf import LateralKFConfig
-from festgp.onboard.loop import ControlLoop, LoopConfig
+from festgp.onboard.loop import ControlLoop, LoopConfig, TickMode
+from festgp.physics.params import DEFAULT_CAR_FILE, load_car
 from festgp.ros import convert as C
+from festgp.track import load_track
+from festgp.yamlconfig import build_flat, flat_defaults
 
 PATH_TOPIC = "/planning/centerline"
 PLAN_TOPIC = "/control/plan"
 MARKER_TOPIC = "/control/markers"
 
-PARAMETERS = {
-    "rate_hz": 20.0,
+NODE_PARAMETERS = {
     "car_file": "",
     "track": "",
     "controller": "mpc",
     "gp_file": "",
     "mpc_config": "default",
-    "delay_mode": "predict",
-    "pose_timeout_s": 0.35,
-    "safe_decel_mps2": 4.0,
-    "use_odometry_velocity": True,
-    "path_half_width_m": 1.5,
-    "can_interface": "virtual",
-    "can_channel": "festgp",
-    "can_bitrate": 500000,
-    "can_watchdog_s": 0.25,
+    "delay_mode": Delay.mode,
     "autostart": False,
 }
-"""ROS parameters and their defaults (a ``--params-file`` YAML may set any of them)."""
+"""The node's own parameters and their defaults."""
+CAN_PREFIX = "can_"
+CAN_DERIVED = ("send_rate_hz", "safe_stop_decel_mps2", "watch_state")
+""":class:`CanConfig` fields that are no parameters: the frame cap is twice the control rate,
+the safe-stop deceleration the loop's ``safe_decel_mps2`` (one value for the loop and the CAN
+output), and the watchdog always watches the state (its default)."""
+LOOP_PARAMETERS = flat_defaults(LoopConfig)
+""":class:`LoopConfig`'s fields by their names (``lateral_kf.<name>`` for the Kalman filter)."""
+CAN_PARAMETERS = flat_defaults(CanConfig, CAN_PREFIX, skip=CAN_DERIVED)
+""":class:`CanConfig`'s fields as ``can_<name>`` (but :data:`CAN_DERIVED`)."""
+PARAMETERS = {**NODE_PARAMETERS, **LOOP_PARAMETERS, **CAN_PARAMETERS}
+"""ROS parameters and their defaults (a ``--params-file`` YAML may set any of them); the loop's
+and the CAN output's defaults are their dataclasses', read from them here."""
+
+
+class NodeParameterError(InputFileError):
+    """A ROS parameter of the node has a wrong type or an impossible value."""
+
 
 LATCHED = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
@@ -99,6 +112,20 @@ class ControllerNode(LifecycleNode):
     def p(self, name: str):
         return self.get_parameter(name).value
 
+    def configs(self) -> tuple[LoopConfig, CanConfig]:
+        """The loop's and the CAN output's settings from the parameters, checked as a YAML file
+        is (:func:`festgp.yamlconfig.build_flat`; :class:`NodeParameterError` naming the
+        parameter)."""
+        source = f"ROS parameters of {self.get_fully_qualified_name()}"
+        loop = build_flat(
+            LoopConfig, {k: self.p(k) for k in LOOP_PARAMETERS}, source, NodeParameterError
+        )
+        can_values = {k.removeprefix(CAN_PREFIX): self.p(k) for k in CAN_PARAMETERS}
+        can_values["send_rate_hz"] = 2.0 * loop.rate_hz
+        can_values["safe_stop_decel_mps2"] = loop.safe_decel_mps2
+        can = build_flat(CanConfig, can_values, source, NodeParameterError, where=CAN_PREFIX)
+        return loop, can
+
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
@@ -112,50 +139,13 @@ class ControllerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _build(self) -> None:
-        from festgp.factory import make_controller
-        from festgp.mpc.controller import MPCController
-        from festgp.physics.params import DEFAULT_CAR_FILE, load_car
-        from festgp.track import load_track
-
         t0 = time.perf_counter()
         car = load_car(self.p("car_file") or DEFAULT_CAR_FILE)
         rate = float(self.p("rate_hz"))
-        kind = self.p("controller")
-        if kind == "mpc":
-            ctrl = MPCController(
-                car.params, self.p("mpc_config"), delay={"mode": self.p("delay_mode")}, rate_hz=rate
-            )
-        elif kind.startswith("gp-"):  # gp-mpc, gp-mean-mpc, gp-mpc-online (adapts off the timer)
-            if not self.p("gp_file"):
-                raise ValueError(f"controller {kind!r} needs the gp_file parameter")
-            ctrl = make_controller(
-                kind,
-                car.params,
-                gp=self.p("gp_file"),
-                config=self.p("mpc_config"),
-                delay={"mode": self.p("delay_mode")},
-                rate_hz=rate,
-            )
-        else:
-            ctrl = make_controller(kind, car.params)
-        cfg = LoopConfig(
-            rate_hz=rate,
-            pose_timeout_s=float(self.p("pose_timeout_s")),
-            safe_decel_mps2=float(self.p("safe_decel_mps2")),
-            use_odometry_velocity=bool(self.p("use_odometry_velocity")),
-            path_half_width_m=float(self.p("path_half_width_m")),
-            lateral_kf=LateralKFConfig(),
-        )
+        ctrl = self._controller(car, rate)
+        cfg, can_cfg = self.configs()
         track = load_track(self.p("track")) if self.p("track") else None
         self.loop = ControlLoop(ctrl, car, cfg, track=track)
-        can_cfg = CanConfig(
-            interface=self.p("can_interface"),
-            channel=self.p("can_channel"),
-            bitrate=int(self.p("can_bitrate")),
-            send_rate_hz=2.0 * rate,
-            watchdog_s=float(self.p("can_watchdog_s")),
-            safe_stop_decel_mps2=float(self.p("safe_decel_mps2")),
-        )
         self.output = CommandSender(can_cfg, car, bus_factory=self._bus_factory)
         sensor = qos_profile_sensor_data
         self._subs = [
@@ -173,6 +163,20 @@ class ControllerNode(LifecycleNode):
             f"configured {ctrl.name} at {rate:g} Hz in {time.perf_counter() - t0:.1f} s "
             f"(track: {track.name if track else 'from ' + PATH_TOPIC})"
         )
+
+    def _controller(self, car, rate: float):
+        """The ``controller`` parameter's controller (festgp.factory); the MPC family gets the
+        node's MPC parameters, the GP ones (gp-mpc-online adapts off the timer) ``gp_file``."""
+        kind = self.p("controller")
+        options = {}
+        if kind in MPC_CONTROLLERS:
+            mpc = {"config": self.p("mpc_config"), "delay": {"mode": self.p("delay_mode")}}
+            options = {**mpc, "rate_hz": rate}
+        if kind in GP_CONTROLLERS:
+            if not self.p("gp_file"):
+                raise ValueError(f"controller {kind!r} needs the gp_file parameter")
+            options["gp"] = self.p("gp_file")
+        return make_controller(kind, car.params, **options)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.loop.activate()
@@ -239,9 +243,9 @@ class ControllerNode(LifecycleNode):
         now = self.now_s()
         out = self.loop.tick(now)
         self.last_output = out
-        if out.mode == "idle":
+        if out.mode == TickMode.IDLE:
             return
-        if out.mode == "drive":
+        if out.mode == TickMode.DRIVE:
             cmd = DriveCommand(
                 out.accel_mps2, out.target_speed_mps, out.delta_cmd_rad, out.steer_rate_radps
             )
@@ -268,13 +272,13 @@ class ControllerNode(LifecycleNode):
                 (out.accel_mps2, out.steer_rate_radps, out.delta_cmd_rad, rack),
             )
         )
-        if out.plan_xy is not None and out.mode == "drive":
+        if out.plan_xy is not None and out.mode == TickMode.DRIVE:
             self.pub_plan.publish(C.path_msg(out.plan_xy, stamp))
             self.pub_markers.publish(C.plan_markers(out.plan_xy, stamp))
         level = (
             0
-            if out.mode == "drive" and not out.info.get("fallback")
-            else (2 if out.mode == "safe" else 1)
+            if out.mode == TickMode.DRIVE and not out.info.get("fallback")
+            else (2 if out.mode == TickMode.SAFE else 1)
         )
         values = {
             "mode": out.mode,
@@ -292,6 +296,6 @@ class ControllerNode(LifecycleNode):
             C.diagnostics_msg(stamp, "festgp controller", level, out.fault or "ok", values)
         )
         self.tick_ms.append((time.perf_counter() - t0) * 1e3)
-        if out.mode == "drive":
+        if out.mode == TickMode.DRIVE:
             # RTI preparation of the next tick, after the command is out (not in tick_ms)
             self.prepare_ms.append(self.loop.prepare())

@@ -18,8 +18,8 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
 def _run(make_node, after=None) -> int:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    import rclpy  # lazy: optional (extra "ros"), imported after the discovery range is set
+    from rclpy.executors import ExternalShutdownException  # lazy: as rclpy
 
     rclpy.init(args=sys.argv)
     node = make_node()
@@ -40,9 +40,9 @@ def _run(make_node, after=None) -> int:
 
 
 def controller_main() -> int:
-    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.lifecycle import TransitionCallbackReturn  # lazy: as rclpy
 
-    from festgp.ros.controller_node import ControllerNode
+    from festgp.ros.controller_node import ControllerNode  # lazy: each entry point its own node
 
     def autostart(node) -> bool:
         if not node.get_parameter("autostart").value:
@@ -56,6 +56,6 @@ def controller_main() -> int:
 
 
 def sim_bridge_main() -> int:
-    from festgp.ros.sim_bridge import SimBridgeNode
+    from festgp.ros.sim_bridge import SimBridgeNode  # lazy: each entry point its own node
 
     return _run(SimBridgeNode)

@@ -1,9 +1,9 @@
 """The simulator as a ROS 2 node: the car for the controller node, over loopback and CAN.
 
-The plant (:class:`festgp.sim.plant.DoubleTrackPlant`) and its sensors
+The plant (:func:`festgp.factory.make_plant`) and its sensors
 (:class:`festgp.sim.sensors.SensorSuite`) run in real time on a wall timer, ``step_s`` of physics
 per callback (catching up when a callback was late). Each measurement is published when it
-*arrives* (SLAM 100 ms after its stamp, as on the car) with its *validity* time as the stamp,
+*arrives* (SLAM its latency after its stamp, as on the car) with its *validity* time as the stamp,
 on the run-log topics (:mod:`festgp.logs.topics`): ``/slam/odom``, ``/imu/data``,
 ``/vehicle/steering``, ``/vehicle/wheel_speeds``, and ``/ground_truth/odom``. The centre line goes
 out once on ``/planning/centerline`` (latched) unless ``publish_path`` is false.
@@ -32,13 +32,11 @@ from sensor_msgs.msg import Imu, JointState
 from festgp.can.bus import CanConfig, ManagedBus
 from festgp.can.codec import COMMAND_MESSAGE, CanFrameError, Mode, decode, load_dbc
 from festgp.can.rack import RackMap
+from festgp.factory import make_plant
 from festgp.logs import topics as T
-from festgp.physics.params import load_car
 from festgp.ros import convert as C
 from festgp.ros.controller_node import LATCHED, PATH_TOPIC
-from festgp.sim.config import load_plant_config
 from festgp.sim.metrics import RunMetrics
-from festgp.sim.plant import DoubleTrackPlant, patches_from_track
 from festgp.sim.sensors import SensorSuite
 from festgp.track import load_track
 
@@ -51,8 +49,8 @@ BRIDGE_PARAMETERS = {
     "plant": "fest18_real",
     "seed": 0,
     "step_s": 0.01,
-    "can_interface": "virtual",
-    "can_channel": "festgp",
+    "can_interface": CanConfig.interface,  # the defaults of the node's CAN output
+    "can_channel": CanConfig.channel,
     "command_timeout_s": 0.5,
     "publish_path": True,
 }
@@ -67,11 +65,9 @@ class SimBridgeNode(Node):
             self.declare_parameter(key, value)
         p = lambda k: self.get_parameter(k).value  # noqa: E731
         self.track = load_track(p("track"))
-        cfg = load_plant_config(p("plant"))
-        car = load_car(cfg.car_path())
-        patches = patches_from_track(self.track, cfg.effects.friction_patches)
-        self.plant = DoubleTrackPlant(cfg, car, patches=patches)
-        self.sensors = SensorSuite(cfg.sensors, car, seed=int(p("seed")))
+        self.plant = make_plant(p("plant"), self.track)
+        car = self.plant.car
+        self.sensors = SensorSuite(self.plant.config.sensors, car, seed=int(p("seed")))
         self.metrics = RunMetrics(self.track)
         self.rack_map = RackMap.from_car(car)
         self.step_s = float(p("step_s"))

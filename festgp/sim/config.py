@@ -8,6 +8,7 @@ them. A missing section takes its defaults; an unknown key or a wrong type is on
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,7 +34,7 @@ class SteeringActuator:
 
 
 @dataclass(frozen=True)
-class SteeringCalibration:
+class SteeringBias:
     """Real wheel angle = gain * table angle + offset: the unvalidated map of thesis 4.1."""
 
     enabled: bool = True
@@ -84,7 +85,7 @@ class Effects:
     drivetrain: Drivetrain = field(default_factory=Drivetrain)
     torque_vectoring: TorqueVectoring = field(default_factory=TorqueVectoring)
     steering_actuator: SteeringActuator = field(default_factory=SteeringActuator)
-    steering_calibration: SteeringCalibration = field(default_factory=SteeringCalibration)
+    steering_calibration: SteeringBias = field(default_factory=SteeringBias)
     friction_patches: tuple[FrictionPatch, ...] = ()
 
 
@@ -172,8 +173,66 @@ def _validate(cfg: PlantConfig, path: Path) -> None:
                 "needs s_end_m > s_start_m and mu_scale in (0, 1.5]",
                 f"effects.friction_patches[{i}]",
             )
-    for name in ("slam", "imu", "wheel_speeds", "rack"):
+    for name in _SENSORS:
         if getattr(cfg.sensors, name).rate_hz <= 0:
             raise PlantConfigError(path, "must be positive", f"sensors.{name}.rate_hz")
+    _check_values(cfg, path)
     if not cfg.car_path().exists():
         raise PlantConfigError(path, f"car file {cfg.car_path()} not found", "car")
+
+
+_SENSORS = ("slam", "imu", "wheel_speeds", "rack")
+
+
+def _check_values(cfg: PlantConfig, path: Path) -> None:
+    """Every number finite; standard deviations, latencies and lags not negative; fractions in
+    [0, 1]; gains, decelerations and widths positive. Biases and offsets may take either sign."""
+    fx, sensors = cfg.effects, cfg.sensors
+    non_negative = {
+        "effects.steering_actuator.dead_time_s": fx.steering_actuator.dead_time_s,
+        "effects.steering_actuator.time_constant_s": fx.steering_actuator.time_constant_s,
+        "effects.drivetrain.time_constant_s": fx.drivetrain.time_constant_s,
+        "effects.torque_vectoring.gain_nm_per_rad": fx.torque_vectoring.gain_nm_per_rad,
+        "sensors.slam.latency_s": sensors.slam.latency_s,
+        "sensors.slam.position_noise_m": sensors.slam.position_noise_m,
+        "sensors.slam.yaw_noise_deg": sensors.slam.yaw_noise_deg,
+        "sensors.slam.velocity_noise_mps": sensors.slam.velocity_noise_mps,
+        "sensors.imu.yaw_rate_noise_radps": sensors.imu.yaw_rate_noise_radps,
+        "sensors.imu.accel_noise_mps2": sensors.imu.accel_noise_mps2,
+        "sensors.wheel_speeds.noise_radps": sensors.wheel_speeds.noise_radps,
+        "sensors.rack.noise_m": sensors.rack.noise_m,
+    }
+    positive = {
+        "effects.drivetrain.max_brake_decel_mps2": fx.drivetrain.max_brake_decel_mps2,
+        "effects.torque_vectoring.speed_full_mps": fx.torque_vectoring.speed_full_mps,
+        "effects.steering_calibration.gain": fx.steering_calibration.gain,
+        **{f"sensors.{n}.rate_hz": getattr(sensors, n).rate_hz for n in _SENSORS},
+    }
+    fractions = {
+        "effects.roll_stiffness_front_fraction": fx.roll_stiffness_front_fraction,
+        "effects.drivetrain.brake_front_fraction": fx.drivetrain.brake_front_fraction,
+    }
+    signed = {
+        "effects.steering_calibration.offset_deg": fx.steering_calibration.offset_deg,
+        "sensors.imu.yaw_rate_bias_radps": sensors.imu.yaw_rate_bias_radps,
+        "sensors.imu.accel_bias_mps2": sensors.imu.accel_bias_mps2,
+    }
+    for field_name, v in {**non_negative, **positive, **fractions, **signed}.items():
+        if not math.isfinite(v):
+            raise PlantConfigError(path, f"must be finite, got {v!r}", field_name)
+    for field_name, v in non_negative.items():
+        if v < 0:
+            raise PlantConfigError(path, f"must be >= 0, got {v!r}", field_name)
+    for field_name, v in positive.items():
+        if not v > 0:
+            raise PlantConfigError(path, f"must be positive, got {v!r}", field_name)
+    for field_name, v in fractions.items():
+        if not 0.0 <= v <= 1.0:
+            raise PlantConfigError(path, f"must lie within [0, 1], got {v!r}", field_name)
+    for i, p in enumerate(fx.friction_patches):
+        if not p.half_width_m > 0:
+            raise PlantConfigError(
+                path,
+                f"must be positive, got {p.half_width_m!r}",
+                f"effects.friction_patches[{i}].half_width_m",
+            )

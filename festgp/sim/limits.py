@@ -8,7 +8,7 @@ pair than twice its force at the mean load; downforce raises the loads (lower mu
 force that holds the speed against drag takes its share of the friction ellipse.
 
 A steady cornering point at speed v and lateral acceleration a_y is a zero of the plant's own
-derivatives (:meth:`~festgp.sim.plant.DoubleTrackPlant.steady_derivatives`): with r = a_y / v,
+derivatives (:func:`~festgp.sim.plant.steady_derivatives`): with r = a_y / v,
 unknowns (v_y, drive force, rack), equations dv_x = dv_y = dr = 0 (Milliken and Milliken, *Race
 Car Vehicle Dynamics*, 1995, ch. 5: the steady-state "g-g" limit). The limit a_y,max(v) is where
 that family of points ends (the fold), found by continuation in a_y from straight running with
@@ -16,7 +16,7 @@ Newton's method, the step halved on each failure down to ``tol_mps2``.
 
 The ceiling lap is then the QSS profile on the same path with the tyres' mu scaled, at every
 sample, by the plant's grip fraction f(v) = a_y,max(v) / (mu (g + F_down / m)) at the speed the
-profile has there (a fixed point: a few passes). Measured on the ablation's tracks it is the
+profile has there (a fixed point: a few passes). It is the
 fastest a controller that follows the path could lap in the quasi-steady sense; it ignores the
 transients (steering rate limit, dead time), so real laps are slower, and a line off the path
 (the minimum-curvature line is not the minimum-time line) could be slightly faster.
@@ -33,6 +33,7 @@ import numpy as np
 from scipy.optimize import root
 
 from festgp.control.speed import SpeedTarget
+from festgp.sim.plant import steady_derivatives
 from festgp.track.qss import QSSCar, profile_lap_time
 
 
@@ -51,18 +52,27 @@ class CorneringPoint:
         return self.lat_accel_mps2 / self.speed_mps
 
 
+def _residual(z, v, ay, system):
+    """The plant's (dv_x, dv_y, dr) at speed v, lateral acceleration a_y, z = (v_y, force,
+    rack)."""
+    vy, force, rack = z[0], z[1], z[2]
+    return steady_derivatives(system, v, vy, ay / v, rack, force)
+
+
+# Jitted once per plant configuration (the system's static part), shared by every solver.
+_residual_jit = jax.jit(_residual)
+_jacobian_jit = jax.jit(jax.jacfwd(_residual))
+
+
 class SteadyStateSolver:
-    """Steady cornering points of one plant (its derivatives and their Jacobian, jitted once)."""
+    """Steady cornering points of one plant (a :class:`~festgp.sim.plant.DoubleTrackPlant`:
+    its pure derivatives over its ``system``, and their Jacobian)."""
 
     def __init__(self, plant):
         self.plant = plant
-
-        def residual(z, v, ay):
-            vy, force, rack = z[0], z[1], z[2]
-            return plant.steady_derivatives(v, vy, ay / v, rack, force)
-
-        self._f = jax.jit(residual)
-        self._jac = jax.jit(jax.jacfwd(residual))
+        system = plant.system
+        self._f = lambda z, v, ay: _residual_jit(z, v, ay, system)
+        self._jac = lambda z, v, ay: _jacobian_jit(z, v, ay, system)
         self.max_rack_m = float(plant.car.ackermann.max_rack_m)
 
     def solve(self, speed_mps: float, lat_accel_mps2: float, guess=None) -> CorneringPoint | None:

@@ -1,4 +1,5 @@
-"""Closed-loop metrics: laps at the start line, cones hit, track limits, extremes, timing.
+"""Closed-loop metrics: laps at the start line (:class:`~festgp.track.laps.LapCounter`), cones
+hit, track limits, extremes, timing.
 
 The car's footprint is a rectangle (length x width, centred on the CoG shifted by
 ``footprint_offset_m`` towards the front). A track-limit violation is an event: the footprint
@@ -8,11 +9,12 @@ A cone counts as hit once, when it comes within the cone radius of the footprint
 
 from __future__ import annotations
 
-import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+
+from festgp.track.laps import LapCounter
 
 CONE_RADIUS_M = 0.114  # FSG small cone base radius (228 mm base)
 
@@ -33,55 +35,6 @@ class Footprint:
         wx = x[:, None] + c * local[:, 0] - s * local[:, 1]
         wy = y[:, None] + s * local[:, 0] + c * local[:, 1]
         return np.stack([wx, wy], axis=-1)
-
-
-@dataclass
-class LapCounter:
-    """Start-line crossings from unwrapped progress along the centre line (the line is s = 0).
-
-    Crossing k happens at progress d0 + k L, with d0 the distance from the start pose to the line
-    (a start on the line counts as crossing 0 at t = 0). Lap k is the time between crossings k-1
-    and k. An open track (acceleration) has one "lap": from the start to its end.
-    """
-
-    length_m: float
-    closed: bool
-    progress_m: float = 0.0
-    last_s: float | None = None
-    d0_m: float = 0.0
-    crossings_s: list = field(default_factory=list)
-
-    def update(self, t: np.ndarray, s: np.ndarray) -> None:
-        for ti, si in zip(t, s, strict=True):
-            if self.last_s is None:
-                self.last_s = float(si)
-                if self.closed:
-                    self.d0_m = (-si) % self.length_m
-                    if self.d0_m < 1.0 or self.d0_m > self.length_m - 1.0:
-                        self.d0_m = 0.0
-                        self.crossings_s.append(float(ti))
-                else:
-                    self.crossings_s.append(float(ti))
-                    self.d0_m = self.length_m - si - 0.5 - self.length_m
-                continue
-            ds = si - self.last_s
-            if self.closed:
-                ds = (ds + 0.5 * self.length_m) % self.length_m - 0.5 * self.length_m
-            self.last_s = float(si)
-            before = self.progress_m
-            self.progress_m += ds
-            target = self.d0_m + len(self.crossings_s) * self.length_m
-            if before < target <= self.progress_m:
-                self.crossings_s.append(float(ti))
-
-    @property
-    def laps_completed(self) -> int:
-        return max(len(self.crossings_s) - 1, 0)
-
-    @property
-    def lap_times(self) -> list[float]:
-        t = self.crossings_s
-        return [b - a for a, b in itertools.pairwise(t)]
 
 
 class RunMetrics:

@@ -10,10 +10,10 @@ import numpy as np
 def plot_run(track, result, path: Path, title: str = "", line=None) -> Path:
     """Four panels saved as one PNG; returns the path. ``line``: the path the controller
     followed (a :class:`Track`, e.g. the MPC's racing line), drawn dashed over the track."""
-    import matplotlib
+    import matplotlib  # lazy: plotting only
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: plotting only
 
     fig = plt.figure(figsize=(13, 7.5))
     grid = fig.add_gridspec(3, 2, width_ratios=[1.25, 1])
@@ -70,10 +70,10 @@ def plot_grip_map(track, grip, path: Path) -> Path:
     """The online adapter's grip map (:class:`festgp.mpc.grip.GripMap`): the track coloured by
     the friction factor, and the factor and the unexpected lateral-acceleration sigma along the
     arc length; returns the path."""
-    import matplotlib
+    import matplotlib  # lazy: plotting only
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: plotting only
 
     centres, factor, sigma = grip.centres_m, grip.factors, grip.sigma_mps2()
     fig, (ax, a1) = plt.subplots(1, 2, figsize=(13, 5), gridspec_kw={"width_ratios": [1, 1.3]})

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from festgp.control.base import Command, Controller
+from festgp.outputs import write_text_atomic
 from festgp.sim.metrics import RunMetrics
 from festgp.sim.sensors import Estimator, SensorSuite
 from festgp.stats import percentiles
@@ -45,7 +46,7 @@ class RunResult:
 
 def _timed(fn, gc_was: bool):
     """``fn()`` and its wall time in ms, with the garbage collector off meanwhile: its pauses
-    are not the controller's (issue 4 measurement)."""
+    are not the controller's."""
     gc.disable()
     t0 = time.perf_counter()
     out = fn()
@@ -88,7 +89,6 @@ def run_closed_loop(
     t = 0.0
     delta_cmd = 0.0
     log = {k: [] for k in ("t", "body", "dr", "dc", "a", "e", "ms", "prep_ms")}
-    prepare = getattr(controller, "prepare", None)
     infos = []
     deadline_misses = 0
     aborted = None
@@ -108,9 +108,8 @@ def run_closed_loop(
         cmd, ms, prep_ms = Command(0.0, 0.0), 0.0, 0.0
         if est is not None:
             cmd, ms = _timed(partial(controller.step, est), gc_was)
-            if prepare is not None:
-                # after the command is out: the RTI preparation of the next step (not in ``ms``)
-                _, prep_ms = _timed(prepare, gc_was)
+            # after the command is out: the RTI preparation of the next step (not in ``ms``)
+            _, prep_ms = _timed(controller.prepare, gc_was)
         if ms + prep_ms > period * 1e3:
             deadline_misses += 1
         a = float(cmd.accel_mps2)
@@ -176,8 +175,9 @@ def run_closed_loop(
             "seed": seed,
         }
     )
-    if hasattr(controller, "statistics"):
-        summary["controller_stats"] = controller.statistics()
+    stats = controller.statistics()
+    if stats:
+        summary["controller_stats"] = stats
     if qss_lap_time_s and summary["lap_times_s"]:
         summary["lap_time_ratio_to_qss"] = [lt / qss_lap_time_s for lt in summary["lap_times_s"]]
     return RunResult(
@@ -227,6 +227,5 @@ def _record_truth(rec, out, every: int = 10) -> None:
 
 
 def write_summary(summary: dict, folder: Path) -> Path:
-    path = Path(folder) / "summary.json"
-    path.write_text(json.dumps(summary, indent=2))
-    return path
+    """Write ``folder/summary.json`` atomically (temporary file, then ``os.replace``)."""
+    return write_text_atomic(Path(folder) / "summary.json", json.dumps(summary, indent=2))

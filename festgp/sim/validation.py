@@ -1,4 +1,4 @@
-"""Model validation against a logged run (thesis section 4.7, figures 10-13, done properly).
+"""Model validation against a logged run (thesis section 4.7, figures 10-13).
 
 The thesis integrated both bicycle models open loop over a whole lap and compared the drift with
 SLAM. That mixes every error into one number that only grows; here the main measure is the
@@ -7,7 +7,9 @@ dynamic model are initialised from the reference state and integrated over each 
 logged inputs, then compared with the reference at the horizon. The whole-lap open-loop
 integration (the thesis's figure) and a yaw-rate comparison are kept for plotting.
 
-Model inputs, from ``/control/command`` (zero-order hold over each grid period ``1 / rate_hz``):
+The log is read by :func:`festgp.logs.arrays.from_dataset` (the reader system identification
+and the GP training data share). Model inputs, from ``/control/command`` (zero-order hold over
+each grid period ``1 / rate_hz``):
 
 * ``a``: the logged ``acceleration`` command.
 * steering, ``steering="angle"`` (default): at the start of every step the model's steering state
@@ -24,24 +26,27 @@ Model inputs, from ``/control/command`` (zero-order hold over each grid period `
   same angles, linear between consecutive grid rows (the model starts each window from the
   measured angle and integrates ``ddelta = (delta_{k+1} - delta_k) rate_hz``). The car's rack
   moves continuously (actuator lag and rate limit), so the hold is about half a grid period
-  late on every steering ramp: on a 12 s fest18_real log the hold gives a 1 s yaw-rate RMSE
-  against ground truth of 0.056 rad/s, the ramp 0.040 (tests/test_sim_validation.py). The GP's
-  training pairs ramp their steering the same way (:mod:`festgp.gp.data`).
+  late on every steering ramp and the ramp follows the rack more closely
+  (tests/test_sim_validation.py checks that it predicts the yaw rate better). The GP's training
+  pairs ramp their steering the same way (:mod:`festgp.gp.data`).
 
 Neither input knows the steering actuator's dead time and lag or the steering calibration error
 of the real car (or of the ``fest18_real`` plant): that is exactly the mismatch this measures.
 
-Reference (``reference=``): ``"ground_truth"`` (simulator runs: the interpolated true state),
-``"slam"`` (what the car has: SLAM pose and body velocity, IMU yaw rate) or ``"auto"`` (ground
-truth when the bag has it, else SLAM). With SLAM the grid holds each 10 Hz pose for a while, so
-start times are snapped to the freshest pose within a stride and each target is compared with the
-prediction at the time the held sample was *measured* (grid time minus its age, interpolated
-linearly between prediction steps), so a held sample is not mistaken for a model error.
+Reference (``reference=``, :data:`festgp.logs.arrays.Reference`): ``"ground_truth"`` (simulator
+runs: the interpolated true state), ``"slam"`` (what the car has: SLAM pose and body velocity,
+IMU yaw rate), ``"smoothed"`` (SLAM pose, velocities of the offline SLAM + IMU smoother, IMU yaw
+rate) or ``"auto"`` (ground truth when the bag has it, else SLAM). With SLAM the grid holds each
+10 Hz pose for a while, so start times are snapped to the freshest pose within a stride and each
+target is compared with the prediction at the time the held sample was *measured* (grid time
+minus its age, interpolated linearly between prediction steps), so a held sample is not mistaken
+for a model error.
 
 Errors at horizon ``h``: position RMSE (m), lateral velocity RMSE (m/s; the kinematic model's
 ``v_y = v sin(beta)``) and yaw-rate RMSE (rad/s; kinematic ``r = v cos(beta) tan(delta) / L``).
-Integration: RK4 at ``dt = 1 / rate_hz`` with ``substeps`` substeps, one ``lax.scan`` per start,
-``vmap`` over starts, jit-compiled once per model (starts go in fixed-size chunks).
+Integration: RK4 at ``dt = 1 / rate_hz`` with ``substeps`` substeps, one
+:func:`~festgp.physics.integrators.forced_rollout` per start, ``vmap`` over starts, jit-compiled
+once per model (starts go in fixed-size chunks).
 """
 
 from __future__ import annotations
@@ -56,17 +61,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from festgp.logs import topics as T
+from festgp.errors import LogFileError
+from festgp.logs.arrays import REFERENCES as LOG_REFERENCES
+from festgp.logs.arrays import LogArrays, from_dataset
 from festgp.logs.dataset import LogDataset, load_dataset
+from festgp.mpc.learned import LearnedParams, augmented
 from festgp.physics import dynamic, kinematic
-from festgp.physics.integrators import discretize
+from festgp.physics.integrators import discretize, forced_rollout
 from festgp.physics.params import VehicleParams
 
 MODELS = ("kinematic", "dynamic")
 """Models validated, in table order."""
 METRICS = ("pos_rmse_m", "vy_rmse_mps", "r_rmse_radps")
 """Error measures per model and horizon."""
-REFERENCES = ("auto", "ground_truth", "slam")
+REFERENCES = ("auto", *LOG_REFERENCES)
+"""The log references (:data:`festgp.logs.arrays.Reference`) and ``"auto"``."""
 STEERING_MODES = ("angle", "rate", "measured", "measured-ramp")
 _MAX_CHUNK = 1024
 _FORMAT = "festgp_validation/1"
@@ -86,24 +95,14 @@ def _rollouts_impl(x0s, us, angles, params, *, model, dt, substeps, set_angle):
     if model == "kinematic":
         f = kinematic.kinematic_bicycle
     elif model == GP_MODEL:
-        from festgp.mpc.learned import augmented
-
         f = augmented(dynamic.dynamic_bicycle)
     else:
         f = dynamic.dynamic_bicycle
     step = discretize(f, "rk4", dt, substeps)
-    i_delta = _delta_index(model)
+    index = _delta_index(model) if set_angle else None
 
     def one(x0, u, ang):
-        def body(x, inp):
-            u_k, a_k = inp
-            if set_angle:
-                x = x.at[i_delta].set(a_k)
-            x_next = step(x, u_k, params)
-            return x_next, x_next
-
-        _, xs = jax.lax.scan(body, x0, (u, ang))
-        return jnp.concatenate([x0[None], xs], axis=0)
+        return forced_rollout(step, x0, u, params, index=index, forced=ang)
 
     return jax.vmap(one)(x0s, us, angles)
 
@@ -157,54 +156,50 @@ def _outputs(model: str, xs: np.ndarray, params: VehicleParams) -> dict[str, np.
 # ------------------------------------------------------------------------------ reference
 @dataclass
 class _Reference:
+    """The reference states of a log and the age, in grid rows, of its held pose, velocities
+    and yaw rate (zero where every row is fresh)."""
+
     name: str
     xy: np.ndarray
     psi: np.ndarray
     vx: np.ndarray
     vy: np.ndarray
     r: np.ndarray
-    delta_cmd: np.ndarray  # steering angle in the model's (commanded) space, for rate mode
-    pos_age_rows: np.ndarray  # age of the held pose / velocity, in grid rows
+    pos_age_rows: np.ndarray
+    v_age_rows: np.ndarray
     r_age_rows: np.ndarray
+    held: bool
+    """The pose is a held sample (SLAM): starts snap to fresh poses, targets need a new one."""
 
 
-def _reference(ds, reference: str, params: VehicleParams) -> _Reference:
-    n = len(ds)
-    if reference == "auto":
-        reference = "ground_truth" if ds.gt_state is not None else "slam"
-    if reference == "ground_truth":
-        if ds.gt_state is None:
-            raise ValueError(
-                f"{ds.path}: reference='ground_truth' but the bag has no {T.GT_STATE} "
-                "(a car log): use reference='slam'"
-            )
-        cal = params.steering
-        zero = np.zeros(n)
-        return _Reference(
-            "ground_truth",
-            np.column_stack([ds.gt("X"), ds.gt("Y")]),
-            ds.gt("psi"),
-            ds.gt("vx"),
-            ds.gt("vy"),
-            ds.gt("r"),
-            (ds.gt("delta") - float(cal.offset_rad)) / float(cal.gain),
-            zero,
-            zero,
-        )
-    if reference == "slam":
-        age = ds.age
-        return _Reference(
-            "slam",
-            ds.slam_xy,
-            ds.slam_yaw,
-            ds.slam_v[:, 0],
-            ds.slam_v[:, 1],
-            ds.imu_r,
-            ds.steer_rad,
-            np.asarray(age[T.SLAM_ODOM]) * ds.rate_hz,
-            np.asarray(age[T.IMU]) * ds.rate_hz,
-        )
-    raise ValueError(f"unknown reference {reference!r}; use one of {REFERENCES}")
+def _reference(log: LogArrays) -> _Reference:
+    n = len(log.t)
+    zero = np.zeros(n)
+    age = None if log.age_s is None else log.age_s * log.rate_hz
+    return _Reference(
+        str(log.reference),
+        log.xy,
+        log.psi,
+        log.v[:, 0],
+        log.v[:, 1],
+        log.v[:, 2],
+        zero if log.pose_age_s is None else log.pose_age_s * log.rate_hz,
+        zero if age is None else age[:, 1],
+        zero if age is None else age[:, 2],
+        log.pose_age_s is not None,
+    )
+
+
+def _rate_mode_start(log: LogArrays, params: VehicleParams) -> np.ndarray:
+    """``steering="rate"``: the steering angle each window starts from, in the model's
+    (commanded) space: the true angle mapped back through ``params.steering`` (ground truth),
+    else the rack sensor's."""
+    if log.reference != "ground_truth":
+        return log.steer_rad
+    if log.steer_true_rad is None:
+        raise LogFileError(log.name, "the ground truth has no steering angle 'delta'")
+    cal = params.steering
+    return (log.steer_true_rad - float(cal.offset_rad)) / float(cal.gain)
 
 
 def _initial_states(model: str, ref: _Reference, delta0: np.ndarray) -> np.ndarray:
@@ -340,10 +335,10 @@ class ValidationReport:
     def plot(self, folder: str | Path) -> list[Path]:
         """Write ``validation_path.png``, ``validation_yaw_rate.png`` and
         ``validation_error_growth.png`` into ``folder``; returns their paths."""
-        import matplotlib
+        import matplotlib  # lazy: plotting only
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # lazy: plotting only
 
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
@@ -490,31 +485,32 @@ def validate_bag(
     else:
         ds = load_dataset(bag_path, rate_hz)
     n = len(ds)
-    ref = _reference(ds, reference, params)
+    if reference == "auto":
+        reference = "ground_truth" if ds.gt_state is not None else "slam"
+    source = "command" if steering == "angle" else "measured"
+    if steering == "rate" and reference == "ground_truth":
+        source = "command"  # starts from the true angle: the rack sensor is not needed
+    log = from_dataset(ds, reference=reference, steering=source, laps=np.zeros(n, dtype=int))
+    ref = _reference(log)
     dt = 1.0 / rate_hz
     valid = np.asarray(ds.valid, dtype=bool)
     span_s = float(ds.t[-1] - ds.t[0])
     if n <= h_max:
-        raise ValueError(
-            f"{ds.path}: run too short for the {horizons[-1]:g} s horizon: {n} rows "
-            f"({span_s:.2f} s) at {rate_hz:g} Hz, need more than {h_max}"
+        raise LogFileError(
+            ds.path,
+            f"run too short for the {horizons[-1]:g} s horizon: {n} rows "
+            f"({span_s:.2f} s) at {rate_hz:g} Hz, need more than {h_max}",
         )
 
     # Inputs per row, and per (start, step) by index (clamped at the end; masked later).
-    ci = {f: ds.cmd_fields.index(f) for f in ("acceleration", "steering_rate", "steering_angle")}
-    accel = ds.cmd[:, ci["acceleration"]]
-    angle = ds.cmd[:, ci["steering_angle"]]
-    if steering in ("measured", "measured-ramp"):
-        if ds.steer_rad is None:
-            raise ValueError(f"{ds.path}: steering={steering!r} needs {T.STEERING}")
-        angle = ds.steer_rad
+    accel, angle = log.accel_mps2, log.steer_rad
     set_angle = steering in ("angle", "measured")
     if steering == "measured-ramp":  # first-order hold between the measured angles
         ddelta = np.append(np.diff(angle), 0.0) * rate_hz
         delta0 = angle
     else:
-        ddelta = np.zeros(n) if set_angle else ds.cmd[:, ci["steering_rate"]]
-        delta0 = angle if set_angle else ref.delta_cmd
+        ddelta = np.zeros(n) if set_angle else log.steer_rate_radps
+        delta0 = angle if set_angle else _rate_mode_start(log, params)
     idx = np.clip(np.arange(n)[:, None] + np.arange(h_max)[None, :], 0, n - 1)
     us = np.stack([accel[idx], ddelta[idx]], axis=-1)
     angles = angle[idx]
@@ -527,14 +523,14 @@ def validate_bag(
         ok = end <= n - 1
         endc = np.minimum(end, n - 1)
         ok &= (bad[endc + 1] - bad[starts]) == 0
-        if ref.name == "slam":  # the held target must have been measured after the start
+        if ref.held:  # the held target must have been measured after the start
             ok &= ref.pos_age_rows[endc] < j
         return ok
 
     # Start rows: every stride from the first valid row; with SLAM snapped to the freshest pose.
     first = int(np.argmax(valid)) if valid.any() else n
     cands = np.arange(first, n, stride)
-    if ref.name == "slam":
+    if ref.held:
         win = np.clip(cands[:, None] + np.arange(stride)[None, :], 0, n - 1)
         cands = win[np.arange(len(cands)), np.argmin(ref.pos_age_rows[win], axis=1)]
     starts_all = np.unique(cands)
@@ -545,10 +541,11 @@ def validate_bag(
         keep &= window_ok(starts_all, n_h[h])
     starts = starts_all[keep]
     if len(starts) == 0:
-        raise ValueError(
-            f"{ds.path}: run too short for the {horizons[-1]:g} s horizon: {int(valid.sum())} "
+        raise LogFileError(
+            ds.path,
+            f"run too short for the {horizons[-1]:g} s horizon: {int(valid.sum())} "
             f"valid rows of {n} ({span_s:.2f} s at {rate_hz:g} Hz) hold no fully valid "
-            f"{horizons[-1]:g} s window"
+            f"{horizons[-1]:g} s window",
         )
 
     rmse: dict[str, dict[float, dict[str, float]]] = {}
@@ -564,8 +561,6 @@ def validate_bag(
     chunk = _chunk_size(n)
     models = {m: params for m in MODELS}
     if gp is not None:
-        from festgp.mpc.learned import LearnedParams
-
         models[GP_MODEL] = LearnedParams(params, gp)
     for model, mparams in models.items():
         x0 = _initial_states(model, ref, delta0)
@@ -576,7 +571,7 @@ def validate_bag(
             tgt = np.minimum(starts + j, n - 1)
             sub = {k: v[starts] for k, v in out.items()}
             xy = _at_age(sub["xy"], j, ref.pos_age_rows[tgt])
-            vy = _at_age(sub["vy"], j, ref.pos_age_rows[tgt])
+            vy = _at_age(sub["vy"], j, ref.v_age_rows[tgt])
             r = _at_age(sub["r"], j, ref.r_age_rows[tgt])
             return {
                 "pos_rmse_m": np.linalg.norm(xy - ref.xy[tgt], axis=-1),

@@ -1,29 +1,13 @@
 """Data for gradient-descent system identification: logs -> fixed-length rollout windows.
 
-A log becomes :class:`LogArrays` (plain arrays on a uniform grid, SI units): the measured
-velocity states ``v = (v_x, v_y, r)``, the steering angle the model takes as input (the angle
-*before* ``params.steering`` maps it to the real one, so the calibration offset and gain can be
-fitted), the longitudinal acceleration input and a lap index per row. From a
-:class:`~festgp.logs.LogDataset` (:func:`from_dataset`), as in :mod:`festgp.sim.validation`:
-
-* ``reference="slam"`` (default, what the car has): v_x, v_y from ``/slam/odom`` and r from the
-  IMU, with the age of each held sample, so a target is compared with the prediction at the time
-  it was *measured* and a sample held over several grid rows counts once;
-  ``"smoothed"``: v_x, v_y from the offline SLAM + IMU smoother (:mod:`festgp.logs.smoother`,
-  at the IMU's rate, on every row) and r from the IMU, every row fresh (age 0): for learning,
-  where raw SLAM's noise would sit in both the targets and the inputs;
-  ``"ground_truth"``: the simulator's true state (age 0).
-* ``steering="measured"`` (default): the rack potentiometer's bicycle angle (nominal Ackermann
-  table), ramped linearly between grid samples; ``"command"``: the commanded angle, held.
-  Measured steering already contains the actuator's dead time and lag; the commanded one does not.
-* acceleration: the logged ``acceleration`` command (net of drag, as the model takes it).
-
-:func:`make_windows` cuts windows of ``H`` steps starting every ``stride`` rows: the measured
-initial state, the inputs over the window and the targets at steps 1..H. A window is dropped
-(and counted) if it holds a non-finite value (``nan``), an invalid row or a time jump (``gap``),
-a lap change (``lap_change``: whole laps go to one side of the split) or a speed below
-``min_speed_mps`` (``slow``: the kinematic blend carries no tyre or inertia information).
-:func:`split_by_lap` splits by whole laps.
+A log is read as :class:`~festgp.logs.arrays.LogArrays` (:func:`festgp.logs.arrays.from_dataset`,
+the reader GP training and model validation share: velocity reference, steering source, sample
+ages, lap index). :func:`make_windows` cuts windows of ``H`` steps starting every ``stride``
+rows: the measured initial state, the inputs over the window and the targets at steps 1..H. A
+window is dropped (and counted) if it holds a non-finite value (``nan``), an invalid row or a
+time jump (``gap``), a lap change (``lap_change``: whole laps go to one side of the split) or a
+speed below ``min_speed_mps`` (``slow``: the kinematic blend carries no tyre or inertia
+information). :func:`split_by_lap` splits by whole laps.
 """
 
 from __future__ import annotations
@@ -35,135 +19,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from festgp.errors import FestgpError
+from festgp.logs.arrays import LogArrays
 
-CHANNELS = ("vx", "vy", "r")
-"""Velocity states fitted, with units m/s, m/s, rad/s."""
-REFERENCES = ("slam", "smoothed", "ground_truth")
-STEERING_SOURCES = ("measured", "command")
 DROP_REASONS = ("nan", "gap", "lap_change", "slow")
 
 
 class SysidError(FestgpError, ValueError):
     """Too little usable data for a fit, or input a fit cannot use."""
-
-
-@dataclass(frozen=True)
-class LogArrays:
-    """One log on a uniform grid at ``rate_hz``; N rows, SI units (see the module docstring)."""
-
-    name: str
-    rate_hz: float
-    t: np.ndarray
-    """(N,) time, s."""
-    v: np.ndarray
-    """(N, 3) measured v_x (m/s), v_y (m/s), r (rad/s)."""
-    steer_rad: np.ndarray
-    """(N,) steering angle in the model's input space (before ``params.steering``), rad."""
-    accel_mps2: np.ndarray
-    """(N,) longitudinal acceleration input, m/s^2."""
-    lap: np.ndarray
-    """(N,) integer lap index."""
-    valid: np.ndarray | None = None
-    """(N,) bool; None: all rows valid."""
-    age_s: np.ndarray | None = None
-    """(N, 3) age of the held measurement per channel, s; None: every row is fresh."""
-    ramp_steering: bool = True
-    """Steering linear between samples (True) or held over each step (False)."""
-
-
-def lap_index(ds, track=None, lap_s: float = 25.0) -> np.ndarray:
-    """Lap index (N,) of a :class:`~festgp.logs.LogDataset`'s rows.
-
-    With a track (a :class:`~festgp.track.Track` or a name/file for ``load_track``; default: the
-    ``track`` recorded in the bag's run metadata, if it loads and is closed), the start-line
-    crossings of the position projected on the centre line, as the simulator's lap counter does
-    (lap 0 runs up to the first crossing). Otherwise consecutive segments of ``lap_s`` seconds.
-    """
-    if track is None:
-        track = (ds.meta.get("run") or {}).get("track") if isinstance(ds.meta, dict) else None
-    if isinstance(track, str):
-        from festgp.track import load_track
-
-        try:
-            track = load_track(track)
-        except Exception:  # an unknown name or a moved file: fall back to time segments
-            track = None
-    if track is None or not track.closed:
-        return np.floor((ds.t - ds.t[0]) / lap_s).astype(int)
-    from festgp.sim.metrics import LapCounter
-
-    xy = np.column_stack([ds.gt("X"), ds.gt("Y")]) if ds.gt_state is not None else ds.slam_xy
-    step = np.concatenate([[0.0], np.linalg.norm(np.diff(xy, axis=0), axis=1)])
-    counter, s_all = LapCounter(track.length, True), [np.atleast_1d(track.project(xy[:1])[0])]
-    for lo in range(1, len(xy), 50):  # guess: the last arc length plus the distance driven
-        guess = float(s_all[-1][-1]) + np.cumsum(step[lo : lo + 50])
-        s, _, _ = track.project(xy[lo : lo + 50], s_guess=guess, window_m=15.0)
-        s_all.append(s)
-    counter.update(ds.t, np.concatenate(s_all))
-    return np.searchsorted(np.asarray(counter.crossings_s), ds.t, side="right").astype(int)
-
-
-def from_dataset(
-    ds,
-    *,
-    reference: str = "slam",
-    steering: str = "measured",
-    laps: np.ndarray | None = None,
-    track=None,
-    lap_s: float = 25.0,
-) -> LogArrays:
-    """:class:`LogArrays` from a :class:`~festgp.logs.LogDataset` (see the module docstring).
-
-    ``laps``: a lap index per row; default :func:`lap_index` (``track``, ``lap_s``).
-    """
-    from festgp.logs import topics as T
-
-    if reference not in REFERENCES:
-        raise ValueError(f"unknown reference {reference!r}; use one of {REFERENCES}")
-    if steering not in STEERING_SOURCES:
-        raise ValueError(f"unknown steering {steering!r}; use one of {STEERING_SOURCES}")
-    if ds.cmd is None:
-        raise SysidError(f"{ds.path}: no {T.COMMAND} loaded (the acceleration input)")
-    n = len(ds)
-    if reference == "ground_truth":
-        if ds.gt_state is None:
-            raise SysidError(f"{ds.path}: no {T.GT_STATE} (a car log): use reference='slam'")
-        v = np.column_stack([ds.gt("vx"), ds.gt("vy"), ds.gt("r")])
-        age = None
-    elif reference == "smoothed":
-        from festgp.logs.smoother import smooth_log
-
-        if ds.imu_r is None:
-            raise SysidError(f"{ds.path}: reference='smoothed' needs {T.IMU}")
-        v = np.column_stack([smooth_log(ds)[0], ds.imu_r])
-        age = None
-    else:
-        if ds.slam_v is None or ds.imu_r is None:
-            raise SysidError(f"{ds.path}: reference='slam' needs {T.SLAM_ODOM} and {T.IMU}")
-        v = np.column_stack([ds.slam_v[:, 0], ds.slam_v[:, 1], ds.imu_r])
-        a_slam, a_imu = np.asarray(ds.age[T.SLAM_ODOM]), np.asarray(ds.age[T.IMU])
-        age = np.column_stack([a_slam, a_slam, a_imu])
-    if steering == "measured":
-        if ds.steer_rad is None:
-            raise SysidError(f"{ds.path}: steering='measured' needs {T.STEERING}")
-        steer = ds.steer_rad
-    else:
-        steer = ds.cmd[:, ds.cmd_fields.index("steering_angle")]
-    laps = lap_index(ds, track, lap_s) if laps is None else np.asarray(laps, dtype=int)
-    if laps.shape != (n,):
-        raise ValueError(f"laps must have shape ({n},), got {laps.shape}")
-    return LogArrays(
-        name=str(ds.path),
-        rate_hz=float(ds.rate_hz),
-        t=np.asarray(ds.t, dtype=float),
-        v=np.asarray(v, dtype=float),
-        steer_rad=np.asarray(steer, dtype=float),
-        accel_mps2=np.asarray(ds.cmd[:, ds.cmd_fields.index("acceleration")], dtype=float),
-        lap=laps,
-        valid=np.asarray(ds.valid, dtype=bool),
-        age_s=age,
-        ramp_steering=steering == "measured",
-    )
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,11 @@
-"""Gradient-descent system identification of the dynamic bicycle from logged laps (issue 5.1).
+"""Gradient-descent system identification of the dynamic bicycle from logged laps.
 
-Pipeline: logs (:class:`~festgp.logs.LogDataset` or plain arrays) -> :class:`LogArrays` ->
-rollout windows (:func:`make_windows`, drops NaN, gaps and lap changes with a count) -> a split
-by whole laps (:func:`split_by_lap`) -> :func:`fit` -> :class:`FitResult` (fitted
-:class:`~festgp.physics.params.VehicleParams`, a nominal -> fitted table, the loss history, and
-:meth:`FitResult.write_yaml` for a vehicle YAML that records the logs it came from).
+Pipeline: logs (:class:`~festgp.logs.LogDataset` or plain arrays) ->
+:class:`~festgp.logs.arrays.LogArrays` -> rollout windows (:func:`make_windows`, drops NaN, gaps
+and lap changes with a count) -> a split by whole laps (:func:`split_by_lap`) -> :func:`fit` ->
+:class:`FitResult` (fitted :class:`~festgp.physics.params.VehicleParams`, a nominal -> fitted
+table, the loss history, and :meth:`FitResult.write_yaml` for a vehicle YAML that records the
+logs it came from).
 :func:`fit_logs` does it all from bag folders.
 
 What is free is a :class:`FitSpec` (I_z, each axle's cornering-stiffness and, optionally, friction
@@ -17,9 +18,7 @@ evaluation is one jit-compiled function on fixed-size chunks of windows. The val
 phase stops after ``patience`` evaluations without improvement (early stopping), and the point
 kept is the latest one within ``val_tolerance`` of the best validation loss.
 
-Measured (``python -m festgp.sysid.synthetic``, 2-core machine shared with other jobs): 10
-synthetic laps of 25 s at 50 Hz (2450 windows of 0.5 s) fit in 11.5 s from a cold start (jit
-compilation included), 7.5 s warm; at 20 Hz (960 windows of 1 s) 12.9 s and 7.3 s.
+The fit time on synthetic laps is measured by ``bench/sysid_bench.py`` (``make bench``).
 """
 
 from __future__ import annotations
@@ -34,18 +33,9 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from festgp.logs.arrays import CHANNELS, LogArrays, Reference, SteeringSource, read_logs
 from festgp.physics.params import Car, VehicleParams, load_car
-from festgp.sysid.data import (
-    CHANNELS,
-    LogArrays,
-    SysidError,
-    WindowSet,
-    _dropped,
-    from_dataset,
-    lap_index,
-    make_windows,
-    split_by_lap,
-)
+from festgp.sysid.data import SysidError, WindowSet, _dropped, make_windows, split_by_lap
 from festgp.sysid.loss import LBFGS, Objective, adam_update, lbfgs_step
 from festgp.sysid.params import (
     PARAMETERS,
@@ -57,6 +47,7 @@ from festgp.sysid.params import (
     locate,
     set_values_float,
 )
+from festgp.sysid.yamlio import write_fitted_yaml
 
 __all__ = [
     "PARAMETERS",
@@ -69,8 +60,6 @@ __all__ = [
     "WindowSet",
     "fit",
     "fit_logs",
-    "from_dataset",
-    "lap_index",
     "make_windows",
     "split_by_lap",
 ]
@@ -179,8 +168,6 @@ class FitResult:
         ``base``: the file the nominal parameters came from (default: the fitted car's source,
         else the FEST18 file). See :func:`festgp.sysid.yamlio.write_fitted_yaml`.
         """
-        from festgp.sysid.yamlio import write_fitted_yaml
-
         return write_fitted_yaml(self, path, base)
 
 
@@ -356,8 +343,8 @@ def fit_logs(
     car: Car | str | Path | None = None,
     *,
     rate_hz: float = 50.0,
-    reference: str = "slam",
-    steering: str = "measured",
+    reference: Reference = "slam",
+    steering: SteeringSource = "measured",
     horizon_s: float = 0.5,
     stride_s: float = 0.1,
     track=None,
@@ -366,23 +353,15 @@ def fit_logs(
     options: FitOptions | None = None,
     progress: Callable[[int, float, float], None] | None = None,
 ) -> FitResult:
-    """Load run bags (:func:`festgp.logs.load_dataset` at ``rate_hz``), cut windows, fit.
+    """Read run bags (:func:`festgp.logs.arrays.read_logs` at ``rate_hz``), cut windows, fit.
 
-    50 Hz (the rack and IMU run at 100 Hz) keeps the linear steering ramp between samples
-    accurate up to about 3 Hz of steering content (it shrinks a sine by (omega dt)^2 / 12);
-    ``track``/``lap_s`` give the lap index (:func:`lap_index`).
+    The linear steering ramp between samples shrinks a sine of frequency omega by
+    (omega dt)^2 / 12, so the grid should be several times faster than the steering content (the
+    rack and IMU log at 100 Hz); ``track``/``lap_s`` give the lap index
+    (:func:`festgp.logs.arrays.dataset_laps`).
     """
-    from festgp.logs import load_dataset
-
     car = load_car() if car is None else car if isinstance(car, Car) else load_car(car)
-    logs = [
-        from_dataset(
-            load_dataset(b, rate_hz),
-            reference=reference,
-            steering=steering,
-            track=track,
-            lap_s=lap_s,
-        )
-        for b in bags
-    ]
+    logs = read_logs(
+        bags, rate_hz, reference=reference, steering=steering, track=track, lap_s=lap_s
+    )
     return fit(make_windows(logs, horizon_s, stride_s), car, spec, options, progress)

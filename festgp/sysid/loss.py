@@ -1,9 +1,10 @@
 """The multi-step rollout loss and the jit-compiled optimiser steps of the system identification.
 
 Each window starts from the measured (v_x, v_y, r) and is rolled out with the logged inputs: RK4
-through :func:`~festgp.physics.integrators.discretize`, ``lax.scan`` per window, ``vmap`` over
-windows; at each step the model's steering state is set to the logged angle and ramped to the next
-one by ``ddelta`` (:mod:`festgp.sysid.data`). The error of each channel at each target's
+through :func:`~festgp.physics.integrators.discretize`, one
+:func:`~festgp.physics.integrators.forced_rollout` per window, ``vmap`` over windows; at each
+step the model's steering state is set to the logged angle and ramped to the next one by
+``ddelta`` (:mod:`festgp.sysid.data`). The error of each channel at each target's
 measurement time, divided by the channel's scale, squared and averaged per channel, then over the
 channels, is the data loss (the k-step-ahead prediction error, Ljung, *System Identification*,
 2nd ed., 7.3; multiple shooting over short windows keeps it smooth in the parameters). The prior
@@ -24,29 +25,27 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from festgp.physics.dynamic import IDELTA, IR, IVX, dynamic_bicycle
-from festgp.physics.integrators import discretize
+from festgp.physics.dynamic import dynamic_bicycle
+from festgp.physics.integrators import discretize, forced_rollout
 from festgp.physics.params import VehicleParams
+from festgp.physics.state import IDELTA, IR, IVX
 from festgp.sysid.params import apply
 
 
 def rollout_windows(params: VehicleParams, w: dict, dt: float, substeps: int):
     """Predicted (v_x, v_y, r) (W, H+1, 3) of every window from its measured start.
 
-    The steering state is set to the logged angle at each step and ramped by ``ddelta``.
+    The steering state is set to the logged angle at each step and ramped by ``ddelta``
+    (:func:`~festgp.physics.integrators.forced_rollout`).
     """
     step = discretize(dynamic_bicycle, "rk4", dt, substeps)
 
     def one(v0, steer, ddelta, accel):
         x0 = jnp.concatenate([jnp.zeros(3, v0.dtype), v0, steer[:1]])
-
-        def body(x, inp):
-            d, dd, a = inp
-            x = step(x.at[IDELTA].set(d), jnp.stack([a, dd]), params)
-            return x, x[IVX : IR + 1]
-
-        _, vs = jax.lax.scan(body, x0, (steer[:-1], ddelta, accel))
-        return jnp.concatenate([v0[None], vs], axis=0)
+        us = jnp.stack([accel, ddelta], axis=-1)
+        return forced_rollout(
+            step, x0, us, params, index=IDELTA, forced=steer[:-1], output=lambda x: x[IVX : IR + 1]
+        )
 
     return jax.vmap(one)(w["v0"], w["steer"], w["ddelta"], w["accel"])
 

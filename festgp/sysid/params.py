@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from festgp.physics.params import VehicleParams
-from festgp.physics.tyre import LinearTyre, MF52Lateral, SimplePacejka
+from festgp.physics.tyre import tyre_law
 from festgp.sysid.data import SysidError
 
 LOG_SCALE = 0.1
@@ -74,14 +74,13 @@ class FitSpec:
 
 
 def _tyre_attr(tyre, what: str, axle: str) -> tuple[str, str, str]:
-    """(attribute, YAML key, SI unit) of a tyre's stiffness or peak scale."""
-    if isinstance(tyre, MF52Lateral):
-        return ("pky1", "pky1", "-") if what == "stiffness" else ("lmuy", "lmuy", "-")
-    if isinstance(tyre, SimplePacejka):
-        return ("b", "b", "1/rad") if what == "stiffness" else ("mu", "mu", "-")
-    if isinstance(tyre, LinearTyre) and what == "stiffness":
-        return "cornering_stiffness_n_per_rad", "cornering_stiffness", "N/rad"
-    raise SysidError(f"tyre_{axle} ({type(tyre).__name__}) has no {what} parameter to fit")
+    """(attribute, YAML key, SI unit) of a tyre's stiffness or peak scale, as its law is
+    registered (:data:`festgp.physics.tyre.TYRE_LAWS`)."""
+    law = tyre_law(tyre)
+    attr = law.stiffness if what == "stiffness" else law.peak
+    if attr is None:
+        raise SysidError(f"tyre_{axle} ({type(tyre).__name__}) has no {what} parameter to fit")
+    return (attr, *law.key_of(attr))
 
 
 def locate(params: VehicleParams, name: str) -> tuple[str, str, str, str]:

@@ -1,4 +1,4 @@
-"""Synthetic identification data from the dynamic bicycle, and the fit-time benchmark.
+"""Synthetic identification data from the dynamic bicycle, with known parameters.
 
 :func:`excitation_logs` drives the project's dynamic model (RK4, ``rk4_substeps`` steps per grid
 period) with known parameters through steering chirps (0.2 -> 3 Hz by default, amplitude limited
@@ -8,39 +8,36 @@ before the calibration map, plus white noise. Steering content up to a few Hz is
 I_z and the cornering stiffnesses from the steering gain (FEST18 is nearly neutral-steer, so the
 steady-state yaw gain v / L hardly depends on them); the fit ramps the measured steering between
 grid samples, so the grid should be about 50 Hz (the ramp shrinks a sine by (omega dt)^2 / 12).
-
-:func:`bench_sysid` times a fit on the equivalent of ``laps`` logged laps.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from festgp.physics.dynamic import IDELTA, IR, IVX, dynamic_bicycle
+from festgp.logs.arrays import LogArrays
+from festgp.physics.dynamic import dynamic_bicycle
 from festgp.physics.integrators import discretize
-from festgp.physics.params import VehicleParams, load_car
-from festgp.sysid.data import LogArrays
+from festgp.physics.params import VehicleParams
+from festgp.physics.state import IDELTA, IR, IVX
+from festgp.sysid.params import get_value, set_value
 
 TRUE_SCALES = {
     "yaw_inertia": 1.15,
     "cornering_stiffness_front": 0.90,
     "cornering_stiffness_rear": 1.08,
 }
-"""The perturbation the test and the benchmark identify (ratios to the nominal values)."""
+"""The perturbation the tests and the benchmark identify (ratios to the nominal values)."""
 TRUE_STEERING = {"offset_rad": math.radians(0.5), "gain": 0.95}
 
 
 def perturbed(nominal: VehicleParams, scales=TRUE_SCALES, steering=TRUE_STEERING):
     """``nominal`` with positive parameters scaled by ``scales`` and the steering map set."""
-    from festgp.sysid.params import get_value, set_value
-
     params = nominal
     for name, s in scales.items():
         params = set_value(params, name, float(get_value(nominal, name)) * s)
@@ -122,62 +119,3 @@ def excitation_logs(
             )
         )
     return logs
-
-
-def bench_sysid(
-    laps: int = 10,
-    lap_s: float = 25.0,
-    rate_hz: float = 50.0,
-    horizon_s: float = 0.5,
-    stride_s: float = 0.1,
-    options=None,
-    repeat: int = 2,
-) -> dict:
-    """Time :func:`~festgp.sysid.fit.fit` on ``laps`` synthetic laps of ``lap_s``.
-
-    Returns the data size, the time to cut windows, the fit time of each repeat (the first
-    includes jit compilation) and the relative errors of the recovered parameters.
-    """
-    from festgp.sysid.data import make_windows
-    from festgp.sysid.fit import FitOptions, fit
-    from festgp.sysid.params import get_value
-
-    car = load_car()
-    truth = perturbed(car.params)
-    logs = excitation_logs(truth, n_logs=1, laps_per_log=laps, lap_s=lap_s, rate_hz=rate_hz)
-    t0 = time.perf_counter()
-    windows = make_windows(logs, horizon_s, stride_s)
-    t_windows = time.perf_counter() - t0
-    fit_s, result = [], None
-    for _ in range(max(1, repeat)):
-        t0 = time.perf_counter()
-        result = fit(windows, car, options=options or FitOptions())
-        fit_s.append(time.perf_counter() - t0)
-    errors = {
-        r.name: r.fitted / float(get_value(truth, r.name)) - 1.0
-        for r in result.rows
-        if r.name != "steering_offset"
-    }
-    errors["steering_offset_deg"] = math.degrees(
-        float(result.params.steering.offset_rad) - TRUE_STEERING["offset_rad"]
-    )
-    return {
-        "laps": laps,
-        "rows": int(sum(len(lg.t) for lg in logs)),
-        "rate_hz": rate_hz,
-        "windows": len(windows),
-        "make_windows_s": t_windows,
-        "fit_s": fit_s,
-        "steps": len(result.history["step"]),
-        "stop_reason": result.stop_reason,
-        "errors": errors,
-        "table": result.table(),
-    }
-
-
-if __name__ == "__main__":  # pragma: no cover
-    import json
-
-    out = bench_sysid()
-    print(out.pop("table"))
-    print(json.dumps(out, indent=2))

@@ -23,11 +23,9 @@ import jax
 import yaml
 
 from festgp.physics.params import _CONVERSIONS, DEFAULT_CAR_FILE, load_car
-from festgp.physics.tyre import LinearTyre, MF52Lateral, SimplePacejka
+from festgp.physics.tyre import tyre_law
 from festgp.sysid.data import SysidError
-
-_MF52_KEYS = ("pcy1", "pdy1", "pdy2", "pey1", "pey2", "pky1", "pky2", "lmuy")
-_MODELS = {MF52Lateral: ("mf52", "tir"), SimplePacejka: ("simple",), LinearTyre: ("linear",)}
+from festgp.yamlconfig import safe_load
 
 
 def _relink(value: str, base_dir: Path, out_dir: Path) -> str:
@@ -36,27 +34,12 @@ def _relink(value: str, base_dir: Path, out_dir: Path) -> str:
 
 
 def _tyre_section(tyre, source: str) -> dict:
-    """An explicit tyre section for a fitted tyre object."""
-
-    def e(v, unit="-"):
-        return {"value": float(v), "unit": unit, "source": source}
-
-    if isinstance(tyre, MF52Lateral):
-        sec = {"model": {"value": "mf52", "unit": "-", "source": source}}
-        sec["fnomin"] = e(tyre.fz0_n, "N")
-        sec.update({k: e(getattr(tyre, k)) for k in _MF52_KEYS})
-        return sec
-    if isinstance(tyre, SimplePacejka):
-        return {
-            "model": {"value": "simple", "unit": "-", "source": source},
-            "b": e(tyre.b, "1/rad"),
-            **{k: e(getattr(tyre, k)) for k in ("c", "mu", "e")},
-        }
-    assert isinstance(tyre, LinearTyre)
-    return {
-        "model": {"value": "linear", "unit": "-", "source": source},
-        "cornering_stiffness": e(tyre.cornering_stiffness_n_per_rad, "N/rad"),
-    }
+    """An explicit tyre section for a fitted tyre object (its law's registered YAML keys)."""
+    law = tyre_law(tyre)
+    sec = {"model": {"value": law.model, "unit": "-", "source": source}}
+    for key, (attr, unit) in law.keys.items():
+        sec[key] = {"value": float(getattr(tyre, attr)), "unit": unit, "source": source}
+    return sec
 
 
 def _logs_text(logs) -> str:
@@ -70,7 +53,7 @@ def write_fitted_yaml(result, path: str | Path, base: str | Path | None = None) 
     """Write ``result`` (a :class:`~festgp.sysid.fit.FitResult`) as a vehicle YAML."""
     out = Path(path)
     base = Path(base or result.base_yaml or DEFAULT_CAR_FILE)
-    doc = copy.deepcopy(yaml.safe_load(base.read_text()))
+    doc = copy.deepcopy(safe_load(base.read_text()))
     for sec in ("tyre_front", "tyre_rear"):  # the FEST18 file shares one tyre by a YAML anchor
         doc[sec] = copy.deepcopy(doc[sec])
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -82,8 +65,8 @@ def write_fitted_yaml(result, path: str | Path, base: str | Path | None = None) 
             entry["value"] = _relink(entry["value"], base.parent, out.parent)
 
     for sec in ("tyre_front", "tyre_rear"):  # a tyre law other than the base file's
-        tyre, model = getattr(result.params, sec), doc[sec]["model"]["value"]
-        if model not in _MODELS[type(tyre)]:
+        law, model = tyre_law(getattr(result.params, sec)), doc[sec]["model"]["value"]
+        if model not in (law.model, *law.file_models):
             doc[sec] = _tyre_section(
                 getattr(result.nominal, sec),
                 f"festgp sysid: the fitted car's tyre ({base} has {model})",

@@ -13,8 +13,9 @@ from festgp.track.builtin import (
     skidpad,
     straight_runs,
 )
-from festgp.track.geometry import LocalPath, Track, TrackSample, find_crossings, wrap_angle
+from festgp.track.geometry import LocalPath, Track, TrackSample, wrap_angle
 from festgp.track.importers import detect_format, load_track
+from festgp.track.polyline import find_crossings
 from festgp.track.qss import QSSCar, cornering_speed_limit, lap_time, speed_profile
 
 __all__ = [

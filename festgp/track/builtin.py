@@ -15,7 +15,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from festgp.errors import TrackFileError
-from festgp.track.geometry import DEFAULT_SPACING_M, Track, find_crossings
+from festgp.track.geometry import DEFAULT_SPACING_M, Track
+from festgp.track.polyline import find_crossings
 
 SKIDPAD_RADIUS_M = 9.125
 """Skidpad lane-centre radius: circle centres 18.25 m apart (D 4.1)."""

@@ -11,10 +11,19 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
-from scipy import interpolate as si
 from scipy.spatial import cKDTree
 
 from festgp.errors import TrackFileError
+from festgp.track.from_cones import CONE_MERGE_M, centre_from_cones
+from festgp.track.polyline import (
+    MIN_CENTRE_POINTS,
+    dedupe,
+    derive_from_points,
+    find_crossings,
+    fit_resample,
+    nearest_on_polyline,
+    step_lengths,
+)
 
 DEFAULT_SPACING_M = 0.5
 """Default arc-length spacing of the resampled centre line (m)."""
@@ -23,19 +32,11 @@ CENTRE_SMOOTHING_M = 0.5
 """Default smoothing-spline bandwidth for a given centre line (m): close to interpolation."""
 
 CONE_SMOOTHING_M = 2.0
-"""Default smoothing-spline bandwidth for cone midpoints (m): curvature ripple from 0.1 m cone
-noise stays about 0.01 1/m, and a 5 m radius comes out about 3 % tighter."""
+"""Default smoothing-spline bandwidth for cone midpoints (m): the half-width over which cone
+position noise is averaged (:func:`~festgp.track.polyline.smoothing_splines`)."""
 
-CLOSED_GAP_SPACINGS = 3.0
-CLOSED_GAP_MIN_M = 8.0
-CLOSED_GAP_MAX_FRACTION = 0.1
-CLOSED_MAX_TURN_DEG = 45.0
-CROSSING_TOL_M = 1e-6
-MIN_CENTRE_POINTS = 4
 MIN_CONES_PER_SIDE = 3
-STAGING_MAX_M = 30.0
-STOP_ZONE_MARGIN_M = 5.0
-CONE_MERGE_M = 0.1
+"""Fewest distinct cones per side for a centre line from cones."""
 
 
 def _empty_cones() -> np.ndarray:
@@ -135,7 +136,7 @@ class Track:
             c = _frozen(np.asarray(getattr(self, name), dtype=float).reshape(-1, 2), (2,))
             put(self, name, c)
         if self.s is None or self.psi is None or self.kappa is None or self.length is None:
-            s, length, psi, kappa = _derive_from_points(centre, self.closed)
+            s, length, psi, kappa = derive_from_points(centre, self.closed)
             put(self, "s", s if self.s is None else self.s)
             put(self, "length", length if self.length is None else self.length)
             put(self, "psi", psi if self.psi is None else self.psi)
@@ -178,12 +179,12 @@ class Track:
 
         Widths may be scalars or one value per input point. ``smoothing_m`` is the spline
         bandwidth; None means max(CENTRE_SMOOTHING_M, median input spacing), which keeps sparse
-        inputs (TUM files: 5 m) from overshooting. A closed track starts (s = 0) at the sample
+        inputs (such as TUM files) from overshooting. A closed track starts (s = 0) at the sample
         nearest ``start_pose`` when one is given.
         """
         pts = _as_points(centre, "centre", source, MIN_CENTRE_POINTS)
         if smoothing_m is None:
-            smoothing_m = max(CENTRE_SMOOTHING_M, float(np.median(_steps(pts))))
+            smoothing_m = max(CENTRE_SMOOTHING_M, float(np.median(step_lengths(pts))))
         widths = []
         for label, w in (("width_left", width_left), ("width_right", width_right)):
             try:
@@ -194,7 +195,7 @@ class Track:
             if not np.all(np.isfinite(w)) or np.any(w <= 0.0):
                 raise TrackFileError(source, "widths must be finite and positive", label)
             widths.append(w)
-        fit = _fit_resample(pts, closed, spacing_m, smoothing_m, widths)
+        fit = fit_resample(pts, closed, spacing_m, smoothing_m, widths)
         centre_rs, psi, kappa, length, (wl, wr) = fit
         track = cls._assemble(
             name, centre_rs, wl, wr, closed, psi, kappa, length, start_pose,
@@ -229,7 +230,7 @@ class Track:
             _empty_cones() if orange is None else _as_points(orange, "cones_orange", source, 0)
         )
         for label, pts in (("cones_left", left), ("cones_right", right)):
-            distinct = len(_dedupe(pts, CONE_MERGE_M))
+            distinct = len(dedupe(pts, CONE_MERGE_M))
             if distinct < MIN_CONES_PER_SIDE:
                 raise TrackFileError(
                     source,
@@ -247,11 +248,11 @@ class Track:
                     "too few distinct cone pairs for a centre line",
                     "cones_left, cones_right",
                 )
-            centre_rs, psi, kappa, length, _ = _fit_resample(
+            centre_rs, psi, kappa, length, _ = fit_resample(
                 mids, closed, spacing_m, smoothing_m, []
             )
-            wl = _nearest_on_polyline(centre_rs, left_b, closed)[2]
-            wr = _nearest_on_polyline(centre_rs, right_b, closed)[2]
+            wl = nearest_on_polyline(centre_rs, left_b, closed)[2]
+            wr = nearest_on_polyline(centre_rs, right_b, closed)[2]
         except TrackFileError:
             raise
         except (ValueError, IndexError, ArithmeticError, np.linalg.LinAlgError) as exc:
@@ -518,7 +519,6 @@ class Track:
             )
 
 
-# --------------------------------------------------------------------------------- helpers
 def _as_points(a, label: str, source, min_count: int) -> np.ndarray:
     """An (N, 2) finite float array with at least ``min_count`` rows, else TrackFileError."""
     try:
@@ -536,364 +536,3 @@ def _as_points(a, label: str, source, min_count: int) -> np.ndarray:
     if len(arr) < min_count:
         raise TrackFileError(source, f"needs at least {min_count} points, got {len(arr)}", label)
     return arr
-
-
-def _dedupe(points: np.ndarray, min_sep: float, closed: bool = False) -> np.ndarray:
-    """Merge (average) runs of consecutive points closer than ``min_sep``."""
-    if len(points) == 0:
-        return points
-    groups = [[points[0]]]
-    for p in points[1:]:
-        if np.hypot(*(p - np.mean(groups[-1], axis=0))) < min_sep:
-            groups[-1].append(p)
-        else:
-            groups.append([p])
-    out = np.array([np.mean(g, axis=0) for g in groups])
-    if closed and len(out) > 2 and np.hypot(*(out[0] - out[-1])) < min_sep:
-        out = np.vstack([(out[0] + out[-1]) / 2.0, out[1:-1]])
-    return out
-
-
-def _polyline_arc(poly: np.ndarray, closed: bool) -> tuple[np.ndarray, float]:
-    """Arc length at each vertex and total length (closed: including the closing segment)."""
-    seg = np.hypot(*np.diff(poly, axis=0).T)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    total = cum[-1] + (np.hypot(*(poly[0] - poly[-1])) if closed else 0.0)
-    return cum, float(total)
-
-
-def _nearest_on_polyline(q: np.ndarray, poly: np.ndarray, closed: bool, chunk: int = 2048):
-    """Nearest points of a polyline to ``q`` (M, 2): feet (M, 2), arc positions, distances."""
-    a = poly if closed else poly[:-1]
-    d = (np.roll(poly, -1, axis=0) if closed else poly[1:]) - a
-    l2 = np.maximum(np.sum(d * d, axis=1), 1e-12)
-    cum = np.concatenate([[0.0], np.cumsum(np.sqrt(l2))])
-    feet, arcs, dists = [], [], []
-    for i in range(0, len(q), chunk):
-        qq = q[i : i + chunk]
-        t = np.clip(np.einsum("msk,sk->ms", qq[:, None, :] - a[None], d) / l2, 0.0, 1.0)
-        foot = a[None] + t[..., None] * d[None]
-        dist2 = np.sum((qq[:, None, :] - foot) ** 2, axis=-1)
-        j = np.argmin(dist2, axis=1)
-        rows = np.arange(len(qq))
-        feet.append(foot[rows, j])
-        arcs.append(cum[j] + t[rows, j] * np.sqrt(l2[j]))
-        dists.append(np.sqrt(dist2[rows, j]))
-    return np.concatenate(feet), np.concatenate(arcs), np.concatenate(dists)
-
-
-def _signed_offsets(q: np.ndarray, poly: np.ndarray, closed: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Arc position along ``poly`` and signed lateral offset (left positive) of points ``q``.
-
-    The offset is the component normal to the nearest segment (beyond an open end: normal to the
-    end segment).
-    """
-    feet, arcs, _ = _nearest_on_polyline(q, poly, closed)
-    cum, total = _polyline_arc(poly, closed)
-    ext = np.vstack([poly, poly[:1]]) if closed else poly
-    cum_ext = np.append(cum, total) if closed else cum
-    j = np.clip(np.searchsorted(cum_ext, arcs, side="right") - 1, 0, len(ext) - 2)
-    tangent = ext[j + 1] - ext[j]
-    tangent /= np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
-    r = q - feet
-    cross = tangent[:, 0] * r[:, 1] - tangent[:, 1] * r[:, 0]
-    return arcs, cross
-
-
-def find_crossings(polylines: list[tuple[np.ndarray, bool]], tol: float = CROSSING_TOL_M):
-    """Proper crossings among polylines: list of (poly i, poly j, segment i, segment j).
-
-    Candidate pairs come from a k-d tree on segment midpoints (two segments can only cross when
-    their midpoints are within the longer segment length); the test is the orientation test
-    (signed distances of each segment's ends from the other's line differ in sign by more than
-    ``tol``). Touching and collinear overlaps are not counted; neighbouring segments are skipped.
-    """
-    starts, vecs, owner, index, counts = [], [], [], [], []
-    for k, (poly, closed) in enumerate(polylines):
-        poly = np.asarray(poly, dtype=float)
-        a = poly if closed else poly[:-1]
-        b = np.roll(poly, -1, axis=0) if closed else poly[1:]
-        starts.append(a)
-        vecs.append(b - a)
-        owner.append(np.full(len(a), k))
-        index.append(np.arange(len(a)))
-        counts.append((len(a), closed))
-    a = np.concatenate(starts)
-    d = np.concatenate(vecs)
-    owner = np.concatenate(owner)
-    index = np.concatenate(index)
-    if len(a) < 2:
-        return []
-    seg_len = np.hypot(d[:, 0], d[:, 1])
-    pairs = cKDTree(a + d / 2.0).query_pairs(float(seg_len.max()) + tol, output_type="ndarray")
-    if len(pairs) == 0:
-        return []
-    i, j = pairs[:, 0], pairs[:, 1]
-    same = owner[i] == owner[j]
-    gap = np.abs(index[i] - index[j])
-    n_own = np.array([c[0] for c in counts])[owner[i]]
-    closed_own = np.array([c[1] for c in counts])[owner[i]]
-    adjacent = same & ((gap <= 1) | (closed_own & (gap == n_own - 1)))
-    i, j = i[~adjacent], j[~adjacent]
-    hit = _segments_cross(a[i], d[i], a[j], d[j], tol)
-    i, j = i[hit], j[hit]
-    return [
-        (int(owner[p]), int(owner[q]), int(index[p]), int(index[q]))
-        for p, q in zip(i, j, strict=True)
-    ]
-
-
-def _segments_cross(a, da, c, dc, tol: float) -> np.ndarray:
-    """Vectorized proper-crossing test of segments a + t da and c + u dc."""
-
-    def side(p, dp, q):
-        length = np.maximum(np.hypot(dp[:, 0], dp[:, 1]), 1e-12)
-        return (dp[:, 0] * (q[:, 1] - p[:, 1]) - dp[:, 1] * (q[:, 0] - p[:, 0])) / length
-
-    s1, s2 = side(a, da, c), side(a, da, c + dc)
-    s3, s4 = side(c, dc, a), side(c, dc, a + da)
-    return (((s1 > tol) & (s2 < -tol)) | ((s1 < -tol) & (s2 > tol))) & (
-        ((s3 > tol) & (s4 < -tol)) | ((s3 < -tol) & (s4 > tol))
-    )
-
-
-def _derive_from_points(centre: np.ndarray, closed: bool):
-    """Arc length, length, heading and curvature of (nearly uniform) points via a cubic spline."""
-    n = len(centre)
-    if n < 2:
-        return np.zeros(n), 0.0, np.zeros(n), np.zeros(n)
-    cum, total = _polyline_arc(centre, closed)
-    if n < MIN_CENTRE_POINTS:
-        d = np.diff(centre, axis=0)
-        psi = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-        return cum, total, np.append(psi, psi[-1]), np.zeros(n)
-    if closed:
-        spl = si.CubicSpline(
-            np.append(cum, total), np.vstack([centre, centre[:1]]), bc_type="periodic"
-        )
-    else:
-        spl = si.CubicSpline(cum, centre, bc_type="natural")
-    d1, d2 = spl(cum, 1), spl(cum, 2)
-    psi = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
-    kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(
-        np.sum(d1 * d1, axis=1), 1e-12
-    ) ** 1.5
-    return cum, total, psi, kappa
-
-
-def _smoothing_splines(u: np.ndarray, pts: np.ndarray, period: float | None, bandwidth_m: float):
-    """Cubic penalized smoothing splines x(u), y(u); periodic ones by fitting three laps.
-
-    Penalty lam * integral(f''^2) with lam = bandwidth^4 * (points per metre), so that the
-    equivalent kernel has about ``bandwidth_m`` half-width (Silverman 1984, Ann. Statist. 12).
-    """
-    if period is not None:
-        u = np.concatenate([u - period, u, u + period])
-        pts = np.vstack([pts, pts, pts])
-    if len(u) < 5 or bandwidth_m <= 0.0:
-        k = min(3, len(u) - 1)
-        return [si.make_interp_spline(u, pts[:, i], k=k) for i in (0, 1)]
-    lam = bandwidth_m**4 * (len(u) - 1) / (u[-1] - u[0])
-    return [si.make_smoothing_spline(u, pts[:, i], lam=lam) for i in (0, 1)]
-
-
-def _fit_resample(points, closed, spacing_m, smoothing_m, values):
-    """Smoothing spline of ``points`` (chord-length parameter), resampled uniformly in arc length.
-
-    Heading and curvature come from the spline's analytic derivatives,
-    kappa = (x'y'' - y'x'') / |r'|^3. ``values`` (one per input point) are interpolated along
-    the spline parameter. Returns centre (N, 2), psi, kappa, length and the resampled values.
-    """
-    pts = np.asarray(points, dtype=float)
-    keep = np.ones(len(pts), dtype=bool)
-    keep[1:] = np.hypot(*np.diff(pts, axis=0).T) > 1e-6
-    if closed and np.hypot(*(pts[-1] - pts[0])) <= 1e-6:
-        keep[-1] = False
-    pts = pts[keep]
-    values = [np.asarray(v, dtype=float)[keep] for v in values]
-    u, period = _polyline_arc(pts, closed)
-    spl = _smoothing_splines(u, pts, period if closed else None, smoothing_m)
-    u_end = period if closed else u[-1]
-    uu = np.linspace(0.0, u_end, max(4000, 20 * len(pts)))
-    dense = np.column_stack([f(uu) for f in spl])
-    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(dense, axis=0).T))])
-    length = float(arc[-1])
-    if closed:
-        n = max(MIN_CENTRE_POINTS, round(length / spacing_m))
-        targets = np.arange(n) * (length / n)
-    else:
-        n = max(MIN_CENTRE_POINTS, round(length / spacing_m) + 1)
-        targets = np.linspace(0.0, length, n)
-    ut = np.interp(targets, arc, uu)
-    centre = np.column_stack([f(ut) for f in spl])
-    d1 = np.column_stack([f(ut, 1) for f in spl])
-    d2 = np.column_stack([f(ut, 2) for f in spl])
-    psi = np.unwrap(np.arctan2(d1[:, 1], d1[:, 0]))
-    kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(
-        np.sum(d1 * d1, axis=1), 1e-12
-    ) ** 1.5
-    if closed:
-        out_values = [np.interp(ut, np.append(u, period), np.append(v, v[0])) for v in values]
-    else:
-        out_values = [np.interp(ut, u, v) for v in values]
-    return centre, psi, kappa, length, out_values
-
-
-# --------------------------------------------------------------------------------- cones
-def order_cones(cones: np.ndarray, start_xy=None) -> np.ndarray:
-    """Cones in driving order: the given order unless a nearest-neighbour chain is much shorter.
-
-    Near-duplicates (< 0.1 m apart) are merged. The nearest-neighbour chain starts from the
-    cone nearest ``start_xy`` (else the first given cone); it replaces the given order when
-    its length is below 0.8 of the given order's (the given order then zig-zags).
-    """
-    pts = _dedupe(np.asarray(cones, dtype=float), CONE_MERGE_M)
-    if len(pts) < 3:
-        return pts
-    start = 0 if start_xy is None else int(np.argmin(np.hypot(*(pts - start_xy[:2]).T)))
-    remaining = np.ones(len(pts), dtype=bool)
-    chain = [start]
-    remaining[start] = False
-    for _ in range(len(pts) - 1):
-        d = np.hypot(*(pts - pts[chain[-1]]).T)
-        d[~remaining] = np.inf
-        nxt = int(np.argmin(d))
-        chain.append(nxt)
-        remaining[nxt] = False
-    greedy = pts[chain]
-    if _polyline_arc(greedy, False)[1] < 0.8 * _polyline_arc(pts, False)[1]:
-        return greedy
-    return pts
-
-
-def _steps(poly: np.ndarray) -> np.ndarray:
-    return np.hypot(*np.diff(poly, axis=0).T)
-
-
-def _cone_midpoints(left: np.ndarray, right: np.ndarray, closed: bool) -> np.ndarray:
-    """Midpoints between each cone and the nearest point of the other boundary, in track order.
-
-    Each midpoint is keyed by the mean of its two boundary arc fractions (wrapped for closed
-    tracks); points closer than 0.3 m are merged.
-    """
-    cum_l, tot_l = _polyline_arc(left, closed)
-    cum_r, tot_r = _polyline_arc(right, closed)
-    foot_r, arc_r, _ = _nearest_on_polyline(left, right, closed)
-    foot_l, arc_l, _ = _nearest_on_polyline(right, left, closed)
-    mids = np.vstack([(left + foot_r) / 2.0, (right + foot_l) / 2.0])
-    f_l = np.concatenate([cum_l, arc_l]) / tot_l
-    f_r = np.concatenate([arc_r, cum_r]) / tot_r
-    if closed:
-        diff = (f_r - f_l + 0.5) % 1.0 - 0.5
-        key = (f_l + diff / 2.0) % 1.0
-    else:
-        key = (f_l + f_r) / 2.0
-    order = np.argsort(key, kind="stable")
-    return _dedupe(mids[order], 0.3, closed)
-
-
-def _chain_closes(chain: np.ndarray) -> bool:
-    """Closed-loop rule for one ordered cone chain (see :func:`centre_from_cones`)."""
-    steps = _steps(chain)
-    closing = chain[0] - chain[-1]
-    gap = float(np.hypot(*closing))
-    step = float(np.median(steps))
-    close = gap <= max(CLOSED_GAP_SPACINGS * step, CLOSED_GAP_MIN_M)
-    close = close and gap <= CLOSED_GAP_MAX_FRACTION * float(steps.sum())
-    if close and gap > 2.0 * step:
-        for h in (chain[-1] - chain[-2], chain[1] - chain[0]):
-            cos = np.dot(h, closing) / max(np.hypot(*h) * gap, 1e-12)
-            close = close and cos >= np.cos(np.radians(CLOSED_MAX_TURN_DEG))
-    return bool(close)
-
-
-def _signed_area(chain: np.ndarray) -> float:
-    x, y = chain[:, 0], chain[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-
-
-def _extend_with_orange(left, right, mids, orange, half_width):
-    """Append orange cones lying beyond an open chain's ends to the side they are on."""
-    if len(orange) == 0:
-        return left, right
-    _, lateral = _signed_offsets(orange, mids, False)
-    ends = [mids[0], mids[-1]]
-    tangents = [mids[1] - mids[0], mids[-1] - mids[-2]]
-    along = []
-    for p in orange:
-        before = np.dot(p - ends[0], tangents[0]) / np.hypot(*tangents[0])
-        after = np.dot(p - ends[1], tangents[1]) / np.hypot(*tangents[1])
-        along.append((before, after))
-    along = np.array(along)
-    beyond_start = along[:, 0] < -0.5
-    beyond_end = along[:, 1] > 0.5
-    side_ok = (np.abs(lateral) >= 0.7 * half_width) & (np.abs(lateral) <= 2.0 * half_width)
-    out = []
-    for sign, cones in ((1.0, left), (-1.0, right)):
-        sel = side_ok & (np.sign(lateral) == sign)
-        pre = orange[sel & beyond_start]
-        post = orange[sel & beyond_end]
-        pre = pre[np.argsort(along[sel & beyond_start, 0])]
-        post = post[np.argsort(along[sel & beyond_end, 1])]
-        out.append(_dedupe(np.vstack([pre, cones, post]), 0.1))
-    return out[0], out[1]
-
-
-def centre_from_cones(left, right, orange=None, closed: bool | None = None, start_pose=None):
-    """Centre-line points from blue (left) and yellow (right) cones.
-
-    1. Each side is put in order (:func:`order_cones`).
-    2. Closed-loop rule (when ``closed`` is None): closed when BOTH cone chains close, i.e. the
-       gap between a chain's first and last cone is at most max(3 x its median cone spacing,
-       8 m) and at most 10 % of its length, and the closing segment (when longer than two
-       spacings) is within 45 deg of the chain's headings at both ends; and fewer than two
-       orange cones lie farther than (track width + 5 m) from both chains (such cones mark a
-       stopping zone past an open straight).
-    3. Both chains get the same sense of travel (closed: the right one also starts beside the
-       left one); midpoints: every cone paired with the nearest point of the other side's
-       polyline, sorted along the track (:func:`_cone_midpoints`).
-    4. Driving direction: if the blue cones lie on the right of the chain, all is reversed.
-    5. Open layouts: orange cones beyond either end (and 0.7 to 2 half-widths to a side) extend
-       that side's boundary (acceleration stopping zone, start gate); a start pose up to 30 m
-       before the first midpoint (and between the lanes) extends the chain and both
-       boundaries straight back to 1 m behind it.
-
-    Returns (midpoints (M, 2), left boundary, right boundary, closed); the boundaries are the
-    ordered cone polylines that the widths are measured to.
-    """
-    orange = _empty_cones() if orange is None else np.asarray(orange, dtype=float).reshape(-1, 2)
-    start_xy = None if start_pose is None else np.asarray(start_pose[:2], dtype=float)
-    left_o = order_cones(left, start_xy)
-    right_o = order_cones(right, start_xy)
-    half = float(np.median(_nearest_on_polyline(left_o, right_o, False)[2])) / 2.0
-    if closed is None:
-        closed = _chain_closes(left_o) and _chain_closes(right_o)
-        if closed and len(orange):
-            d_left = _nearest_on_polyline(orange, left_o, True)[2]
-            d_right = _nearest_on_polyline(orange, right_o, True)[2]
-            far = np.minimum(d_left, d_right) > 2.0 * half + STOP_ZONE_MARGIN_M
-            closed = int(np.count_nonzero(far)) < 2
-    if closed:  # same sense of travel, right chain starting beside the left one
-        if np.sign(_signed_area(left_o)) != np.sign(_signed_area(right_o)):
-            right_o = right_o[::-1]
-        i0 = int(np.argmin(np.hypot(*(right_o - left_o[0]).T)))
-        right_o = np.roll(right_o, -i0, axis=0)
-    elif np.dot(left_o[-1] - left_o[0], right_o[-1] - right_o[0]) < 0.0:
-        right_o = right_o[::-1]
-    mids = _cone_midpoints(left_o, right_o, closed)
-    if np.mean(_signed_offsets(left_o, mids, closed)[1]) < 0.0:  # blue must be on the left
-        mids, left_o, right_o = mids[::-1], left_o[::-1], right_o[::-1]
-    if not closed and len(orange):
-        left_o, right_o = _extend_with_orange(left_o, right_o, mids, orange, half)
-        mids = _cone_midpoints(left_o, right_o, False)
-    if not closed and start_xy is not None:
-        tangent = (mids[1] - mids[0]) / np.hypot(*(mids[1] - mids[0]))
-        rel = start_xy - mids[0]
-        along = float(np.dot(rel, tangent))
-        lateral = float(tangent[0] * rel[1] - tangent[1] * rel[0])
-        if -STAGING_MAX_M <= along < 0.0 and abs(lateral) <= half:
-            shift = (along - 1.0) * tangent
-            mids = np.vstack([mids[0] + shift, mids])
-            left_o = np.vstack([left_o[0] + shift, left_o])
-            right_o = np.vstack([right_o[0] + shift, right_o])
-    return mids, left_o, right_o, bool(closed)

@@ -17,6 +17,7 @@ import yaml
 from festgp.errors import TrackFileError
 from festgp.track.builtin import builtin_track, is_builtin_name, skidpad
 from festgp.track.geometry import DEFAULT_SPACING_M, MIN_CONES_PER_SIDE, Track
+from festgp.yamlconfig import safe_load
 
 EUFS_COLUMNS = ("tag", "x", "y", "direction", "x_variance", "y_variance", "xy_covariance")
 CONE_TAGS = {"blue", "yellow", "orange", "big_orange"}
@@ -112,7 +113,7 @@ def _yaml_points(path: Path, data: dict, key: str, required: bool) -> np.ndarray
             raise TrackFileError(path, f"entry {i} must be an [x, y] pair, got {item!r}", key)
         try:
             xy = (float(item[0]), float(item[1]))
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise TrackFileError(path, f"entry {i} is not numeric: {item!r}", key) from None
         if not np.all(np.isfinite(xy)):
             raise TrackFileError(path, f"entry {i} is not finite: {item!r}", key)
@@ -122,7 +123,7 @@ def _yaml_points(path: Path, data: dict, key: str, required: bool) -> np.ndarray
 
 def _load_fssim(path: Path, text: str, spacing_m: float) -> Track:
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
@@ -142,7 +143,7 @@ def _load_fssim(path: Path, text: str, spacing_m: float) -> Track:
         raw = data["starting_pose_front_wing"]
         try:
             pose = tuple(float(v) for v in raw)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise TrackFileError(
                 path, f"must be [x, y, yaw], got {raw!r}", "starting_pose_front_wing"
             ) from None

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from festgp.physics.params import drag_force_n
 from festgp.track.geometry import Track
 
 G = 9.81
@@ -65,7 +66,7 @@ class QSSCar:
 
     def drag_n(self, v: float) -> float:
         """Aerodynamic drag 0.5 rho CdA v^2 (N)."""
-        return 0.5 * self.air_density_kgpm3 * self.drag_area_m2 * v * v
+        return drag_force_n(self.drag_area_m2, self.air_density_kgpm3, v)
 
 
 def cornering_speed_limit(kappa, car: QSSCar, mu_scale=1.0) -> np.ndarray:

@@ -9,8 +9,7 @@ curvature the line is the inner circle (shorter), around a corner it cuts the ap
 curved). Minimum-time lines lie between the shortest and the least-curved ones (Braghin,
 Cheli, Melzi and Sabbioni, "Race driver model", Computers & Structures 86, 2008, blend the two;
 Heilmeier et al., "Minimum curvature trajectory planning and control for an autonomous race
-car", Vehicle System Dynamics 58, 2020, solve a curvature QP of the same kind). What counts is
-the lap: the QSS lap on FSG's line (margin 1.5 m) is 0.91 x the centre line's.
+car", Vehicle System Dynamics 58, 2020, solve a curvature QP of the same kind).
 
 The result is a :class:`Track` whose centre is the racing line and whose widths are the
 distances from it to the original boundaries measured along the original normals (w_left -
@@ -23,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import sparse
+from scipy.ndimage import gaussian_filter1d
 
 from festgp.track.geometry import Track
 
@@ -49,8 +49,6 @@ CORNER_KAPPA = 0.01
 
 
 def _smoothed(values: np.ndarray, spacing_m: float, sigma_m: float, closed: bool) -> np.ndarray:
-    from scipy.ndimage import gaussian_filter1d
-
     return gaussian_filter1d(values, sigma_m / spacing_m, mode="wrap" if closed else "nearest")
 
 
@@ -82,15 +80,13 @@ def min_curvature_offsets(
 
     Each iteration after the first weights stage i by (ds / ds_i)^2, ds_i the previous line's
     spacing there, which takes that line's ds_i^2 out of the stage's second difference: where
-    the line runs on the outside (longer stages) its curvature counts as much as on the inside.
-    FSG's QSS lap on the line (margin 1.5 m) went from 0.915 to 0.910 x the centre line's by it
-    and changed by less than 1e-5 after 3 iterations (constant weights change nothing: a ring's
-    line stays the inner circle).
+    the line runs on the outside (longer stages) its curvature counts as much as on the inside
+    (constant weights change nothing: a ring's line stays the inner circle).
     """
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     m_left, m_right = side_margins(track, margin_m, outside_margin_m)
-    import piqp  # the MPC's QP solver (extra "mpc")
+    import piqp  # lazy: optional dependency, the MPC's QP solver (extra "mpc")
 
     n = track.n
     hi = np.asarray(track.width_left, float) - m_left
@@ -117,9 +113,8 @@ def min_curvature_offsets(
         a = sparse.vstack([wd2 @ sparse.diags(nrm[:, 0]), wd2 @ sparse.diags(nrm[:, 1])]).tocsc()
         b = -np.concatenate([wd2 @ c[:, 0], wd2 @ c[:, 1]])
         # min |A alpha - b|^2 on the box, a sparse QP whose Hessian (a fourth difference) is
-        # ill-conditioned on long tracks: PIQP (interior point, the MPC's QP solver) takes 13
-        # iterations, 1.4 ms on FSG's 616 samples and 32, 43 ms on Spielberg's 8,629; OSQP
-        # (ADMM) needed 1,200 iterations on FSG and hit 50,000 without converging on Spielberg.
+        # ill-conditioned on long tracks; an interior-point method (PIQP, the MPC's QP solver)
+        # converges in few iterations where first-order ADMM (OSQP) needs very many.
         solver = piqp.SparseSolver()
         solver.settings.eps_abs = solver.settings.eps_rel = 1e-9
         solver.settings.max_iter = 200

@@ -1,10 +1,12 @@
 """Timings of the GP predictor and the online update (run by hand; not part of the tests).
 
-.venv/bin/python -c "from festgp.gp.bench import bench_predictor as b; print(b())"
+.venv/bin/python bench/gp_bench.py [--inducing 50] [--points 40]
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import time
 
 import jax
@@ -13,6 +15,7 @@ import numpy as np
 
 from festgp.gp.features import DEFAULT_FEATURES, Normalization
 from festgp.gp.kernel import SEKernel
+from festgp.gp.online import OnlineConfig, observe, seed_dictionary, update
 from festgp.gp.predictor import (
     Predictor,
     build_predictor,
@@ -66,8 +69,6 @@ def bench_predictor(n_inducing: int = 50, n_points: int = 40, repeats: int = 300
 def bench_online_update(capacity: int = 300, n_inducing: int = 50, repeats: int = 20) -> dict:
     """Wall time (ms) of :func:`festgp.gp.online.update` on a full dictionary, and of
     :func:`festgp.gp.online.observe` per observed point (batches of 64)."""
-    from festgp.gp.online import OnlineConfig, observe, seed_dictionary, update
-
     rng = np.random.default_rng(2)
     pred = synthetic_predictor(n_inducing)
     d = pred.features.n_inputs
@@ -81,3 +82,20 @@ def bench_online_update(capacity: int = 300, n_inducing: int = 50, repeats: int 
     obs = _time(lambda: observe(dic, pred, xs, ys).x, repeats=repeats)
     result["observe_per_point_ms"] = obs["median_ms"] / 64
     return result
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--inducing", type=int, default=50, help="inducing points per output")
+    ap.add_argument("--points", type=int, default=40, help="feature vectors per call")
+    ap.add_argument("--capacity", type=int, default=300, help="online dictionary size")
+    a = ap.parse_args()
+    out = {
+        "predictor": bench_predictor(a.inducing, a.points),
+        "online_update": bench_online_update(a.capacity, a.inducing),
+    }
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
