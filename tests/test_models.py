@@ -20,7 +20,7 @@ from festgp.physics.dynamic import (
 )
 from festgp.physics.integrators import discretize, rollout
 from festgp.physics.kinematic import kinematic_bicycle
-from festgp.physics.ops import casadi_ops
+from festgp.physics.ops import JAX, NUMPY, casadi_ops
 
 
 def _pure_dynamic(params):
@@ -221,3 +221,49 @@ def test_casadi_backend_evaluates_the_same_model(params):
         u0 = np.array([0.7, -0.3])
         want = np.asarray(step(jnp.asarray(x0), jnp.asarray(u0), params))
         np.testing.assert_allclose(np.asarray(f(x0, u0)).ravel(), want, rtol=1e-10, atol=1e-10)
+
+
+def test_ops_vector_members_agree_across_back_ends():
+    """column, asarray, dot, quad_form, sumsqr, index_add and repeat give the same numbers with
+    JAX, NumPy and CasADi; JAX traces the repeated body once, CasADi unrolls it."""
+    import casadi as ca
+
+    v = np.array([0.5, -1.5, 2.0])
+    b = np.array([0.3, 0.7, -0.2])
+    w = np.array([[2.0, 0.1, 0.0], [0.1, 1.0, 0.3], [0.0, 0.3, 3.0]])
+    want = {
+        "column": v[1],
+        "dot": v @ b,
+        "quad": v @ w @ v,
+        "sumsqr": v @ v,
+        "index_add": np.array([0.5, -1.0, 1.75]),
+        "repeat": 0.5**3 * v + 3.0 * (0.5**2 + 0.5 + 1.0),
+    }
+    sym = ca.SX.sym("v", 3)
+    for ops in (JAX, NUMPY, casadi_ops()):
+        calls = []
+
+        def body(x, ops=ops, calls=calls):
+            calls.append(1)
+            return 0.5 * x + 3.0
+
+        x = sym if ops.name == "casadi" else jnp.asarray(v) if ops is JAX else v
+        exprs = {
+            "column": ops.column(x, 1),
+            "dot": ops.dot(x, ops.asarray(jnp.asarray(b))),
+            "quad": ops.quad_form(x, ops.asarray(jnp.asarray(w))),
+            "sumsqr": ops.sumsqr(x),
+            "index_add": ops.index_add(x, (1, 2), ops.stack([0.5, -0.25])),
+            "repeat": ops.repeat(body, 3, x),
+        }
+        if ops.name == "casadi":
+            fn = ca.Function("f", [sym], list(exprs.values()))
+            got = dict(zip(exprs, (np.asarray(r).ravel() for r in fn(v)), strict=True))
+        else:
+            got = {k: np.asarray(e) for k, e in exprs.items()}
+        for k, value in want.items():
+            np.testing.assert_allclose(got[k].ravel(), np.ravel(value), rtol=1e-14, err_msg=k)
+        assert len(calls) == (1 if ops is JAX else 3), ops.name
+    batch = np.arange(6.0).reshape(2, 3)
+    assert JAX.column(jnp.asarray(batch), 2).tolist() == NUMPY.column(batch, 2).tolist() == [2, 5]
+    assert len(JAX.repeat(lambda x: [*x, 1], 1, [])) == 1  # n = 1: one plain call, no loop

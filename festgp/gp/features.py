@@ -92,8 +92,7 @@ class FeatureSet:
         parts = []
         for name in self.names:
             kind, i = SOURCES[name]
-            src = x if kind == "x" else u
-            parts.append(src[i] if ops.name == "casadi" else src[..., i])
+            parts.append(ops.column(x if kind == "x" else u, i))
         return ops.stack(parts)
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from festgp.gp.linalg import cholesky
 from festgp.physics.ops import JAX, Ops
@@ -69,20 +68,12 @@ def kernel_vector(x, z, lengthscales, signal_var, ops: Ops = JAX):
 
 def dot(a, b, ops: Ops = JAX):
     """a . b for a vector ``a`` (a CasADi column or a JAX/NumPy 1-D array) and a numeric ``b``."""
-    if ops.name == "casadi":
-        import casadi as ca  # lazy: optional dependency (extra "mpc")
-
-        return ca.dot(a, ca.DM(np.asarray(b)))
-    return a @ b
+    return ops.dot(a, b)
 
 
 def quad_form(k, w, ops: Ops = JAX):
     """k^T W k for a vector k and a numeric symmetric matrix W."""
-    if ops.name == "casadi":
-        import casadi as ca  # lazy: optional dependency (extra "mpc")
-
-        return ca.bilin(ca.DM(np.asarray(w)), k, k)
-    return k @ (w @ k)
+    return ops.quad_form(k, w)
 
 
 def safe_cholesky(k, scale):

@@ -107,17 +107,13 @@ def from_posterior(
     )
 
 
-def _num(a, ops: Ops):
-    return np.asarray(a) if ops.name == "casadi" else a
-
-
 def predict_normalised(
     params: SGPRParams, alpha, w, xn, include_noise: bool = False, ops: Ops = JAX
 ):
     """Mean (P,) and variance (P,) at one normalised input ``xn`` (D entries), normalised units."""
-    z, ell = _num(params.inducing, ops), _num(params.kernel.lengthscales, ops)
-    sf2, noise = _num(params.kernel.signal_var, ops), _num(params.noise_var, ops)
-    alpha, w = _num(alpha, ops), _num(w, ops)
+    z, ell = ops.asarray(params.inducing), ops.asarray(params.kernel.lengthscales)
+    sf2, noise = ops.asarray(params.kernel.signal_var), ops.asarray(params.noise_var)
+    alpha, w = ops.asarray(alpha), ops.asarray(w)
     means, variances = [], []
     for p in range(z.shape[0]):
         k = kernel_vector(xn, z[p], ell[p], sf2[p], ops)
@@ -130,8 +126,8 @@ def predict_normalised(
 def predict_one(pred: Predictor, f, include_noise: bool = False, ops: Ops = JAX):
     """Mean (P,) and variance (P,) at one physical feature vector ``f`` (D,), physical units."""
     nm = pred.norm
-    x_mean, x_std = _num(nm.x_mean, ops), _num(nm.x_std, ops)
-    y_mean, y_std = _num(nm.y_mean, ops), _num(nm.y_std, ops)
+    x_mean, x_std = ops.asarray(nm.x_mean), ops.asarray(nm.x_std)
+    y_mean, y_std = ops.asarray(nm.y_mean), ops.asarray(nm.y_std)
     xn = [(f[d] - x_mean[d]) / x_std[d] for d in range(pred.params.inducing.shape[-1])]
     means, variances = predict_normalised(pred.params, pred.alpha, pred.w, xn, include_noise, ops)
     return (

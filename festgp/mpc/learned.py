@@ -16,8 +16,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import jax.numpy as jnp
-
 from festgp.gp.predictor import Predictor, residual_from_state
 from festgp.physics.dynamic import IR, IVY
 from festgp.physics.ops import JAX, Ops
@@ -50,12 +48,7 @@ def augmented(model: Callable) -> Callable:
         if not isinstance(params, LearnedParams):
             return dx
         mean, _ = residual_from_state(params.gp, x, u, ops=ops)
-        if ops is JAX:
-            return dx.at[jnp.array(GP_ROWS)].add(mean)
-        rows = [dx[i] for i in range(dx.shape[0])]
-        for k, i in enumerate(GP_ROWS):
-            rows[i] = rows[i] + mean[k]
-        return ops.stack(rows)
+        return ops.index_add(dx, GP_ROWS, mean)
 
     f.__name__ = f"{getattr(model, '__name__', 'model')}_plus_gp"
     return f

@@ -168,7 +168,7 @@ class OCP:
     def stage_cost(self, z, w, p, params: VehicleParams, ops: Ops = JAX):
         """0.5 |R|^2 + linear cost of one stage."""
         r = self.residuals(z, w, p, params, ops)
-        return 0.5 * _sumsq(r, ops) + self.linear_cost(z, w, p, ops)
+        return 0.5 * ops.sumsqr(r) + self.linear_cost(z, w, p, ops)
 
     # ------------------------------------------------------------------ constraints
     def off_tracking(self, kappa, ops: Ops = JAX):
@@ -235,11 +235,3 @@ class OCP:
                 z[IVX] - v_cap - w[ISIG_S],
             ]
         )
-
-
-def _sumsq(r, ops: Ops):
-    if ops is JAX:
-        return (r * r).sum()
-    import casadi as ca  # lazy: optional dependency (extra "mpc")
-
-    return ca.sumsqr(r)

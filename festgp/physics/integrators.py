@@ -2,9 +2,9 @@
 
 ``discretize(f, method, dt, substeps)`` turns a continuous model ``f(x, u, params, ops)`` into a
 discrete step ``step(x, u, params) -> x_next`` holding ``u`` constant over ``dt`` (zero-order hold).
-The method is chosen at trace time from a static string, never from state values. With JAX the
-substeps run in a ``lax.fori_loop`` (one traced body: compile time does not grow with their
-count); with CasADi they are unrolled into one expression.
+The method is chosen at trace time from a static string, never from state values. The substeps
+run through ``ops.repeat``: with JAX a ``lax.fori_loop`` (one traced body: compile time does not
+grow with their count), with CasADi unrolled into one expression.
 """
 
 from __future__ import annotations
@@ -45,11 +45,7 @@ def discretize(f: Model, method: str = "rk4", dt: float = 0.05, substeps: int = 
     h = dt / substeps
 
     def step(x, u, params, ops: Ops = JAX):
-        if ops is JAX and substeps > 1:
-            return jax.lax.fori_loop(0, substeps, lambda _, z: one(f, z, u, params, h, ops), x)
-        for _ in range(substeps):
-            x = one(f, x, u, params, h, ops)
-        return x
+        return ops.repeat(lambda z: one(f, z, u, params, h, ops), substeps, x)
 
     step.__doc__ = f"{method} step of {getattr(f, '__name__', 'model')}: dt={dt}, {substeps} sub."
     return step

@@ -14,13 +14,23 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 
 @dataclass(frozen=True)
 class Ops:
-    """Elementwise math functions plus ``stack`` (1-D vector from scalars) and ``where``."""
+    """Elementwise math, vectors, products with numeric data and a repeated step.
+
+    ``stack`` builds a 1-D vector from scalars; ``column(v, i)`` reads component i (the last axis
+    of a JAX/NumPy array, so batches pass through); ``index_add(x, idx, values)`` is the 1-D
+    ``x`` with ``values[k]`` added to entry ``idx[k]``. ``asarray`` puts numeric data (JAX arrays)
+    in a form the back end's operators combine with its symbols. ``dot(a, b)``, ``quad_form(k,
+    w)`` (k^T W k) take a vector ``a``/``k`` and numeric ``b``/``w``; ``sumsqr(r)`` is |r|^2.
+    ``repeat(f, n, x)`` applies f n times: a ``lax.fori_loop`` on JAX for n > 1 (one traced body),
+    unrolled on the other back ends.
+    """
 
     name: str
     sin: Callable[[Any], Any]
@@ -37,6 +47,13 @@ class Ops:
     fmax: Callable[[Any, Any], Any]
     where: Callable[[Any, Any, Any], Any]
     stack: Callable[[list], Any]
+    column: Callable[[Any, int], Any]
+    asarray: Callable[[Any], Any]
+    dot: Callable[[Any, Any], Any]
+    quad_form: Callable[[Any, Any], Any]
+    sumsqr: Callable[[Any], Any]
+    index_add: Callable[[Any, tuple, Any], Any]
+    repeat: Callable[[Callable, int, Any], Any]
 
     def clip(self, x, lo, hi):
         """Clip ``x`` into [lo, hi]."""
@@ -57,6 +74,29 @@ class Ops:
         return floor + (self.fmax(z, 0.0) + self.log(1.0 + self.exp(-self.abs(z)))) / sharpness
 
 
+def _unrolled(f, n: int, x):
+    for _ in range(n):
+        x = f(x)
+    return x
+
+
+def _fori(f, n: int, x):
+    if n > 1:
+        return jax.lax.fori_loop(0, n, lambda _, z: f(z), x)
+    return _unrolled(f, n, x)
+
+
+def _index_add_unrolled(stack: Callable[[list], Any], x, idx, values):
+    rows = [x[i] for i in range(x.shape[0])]
+    for k, i in enumerate(idx):
+        rows[i] = rows[i] + values[k]
+    return stack(rows)
+
+
+def _identity(a):
+    return a
+
+
 JAX = Ops(
     name="jax",
     sin=jnp.sin,
@@ -73,6 +113,13 @@ JAX = Ops(
     fmax=jnp.maximum,
     where=jnp.where,
     stack=lambda xs: jnp.stack(jnp.broadcast_arrays(*xs), axis=-1),
+    column=lambda v, i: v[..., i],
+    asarray=_identity,
+    dot=lambda a, b: a @ b,
+    quad_form=lambda k, w: k @ (w @ k),
+    sumsqr=lambda r: (r * r).sum(),
+    index_add=lambda x, idx, values: x.at[jnp.array(idx)].add(values),
+    repeat=_fori,
 )
 
 
@@ -92,12 +139,22 @@ NUMPY = Ops(
     fmax=np.maximum,
     where=np.where,
     stack=lambda xs: np.stack(np.broadcast_arrays(*xs), axis=-1),
+    column=lambda v, i: v[..., i],
+    asarray=_identity,
+    dot=lambda a, b: a @ b,
+    quad_form=lambda k, w: k @ (w @ k),
+    sumsqr=lambda r: (r * r).sum(),
+    index_add=lambda x, idx, values: _index_add_unrolled(NUMPY.stack, x, idx, values),
+    repeat=_unrolled,
 )
 """Plain NumPy, for evaluating tyre laws on data without tracing."""
 
 
 def _casadi_ops() -> Ops:
     import casadi as ca  # lazy: optional dependency (extra "mpc")
+
+    def stack(xs):
+        return ca.vertcat(*xs)
 
     return Ops(
         name="casadi",
@@ -114,7 +171,14 @@ def _casadi_ops() -> Ops:
         fmin=ca.fmin,
         fmax=ca.fmax,
         where=ca.if_else,
-        stack=lambda xs: ca.vertcat(*xs),
+        stack=stack,
+        column=lambda v, i: v[i],
+        asarray=np.asarray,
+        dot=lambda a, b: ca.dot(a, ca.DM(np.asarray(b))),
+        quad_form=lambda k, w: ca.bilin(ca.DM(np.asarray(w)), k, k),
+        sumsqr=ca.sumsqr,
+        index_add=lambda x, idx, values: _index_add_unrolled(stack, x, idx, values),
+        repeat=_unrolled,
     )
 
 
