@@ -23,7 +23,7 @@ $(STAMP): pyproject.toml
 # Two workers (one per core, tests grouped by file so module fixtures compile once), then the
 # real-time tests alone, so their deadlines are not judged on a machine the other worker loads.
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile -m "not serial"
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not serial" --durations=20
 	$(PY) -m pytest -q -m serial
 
 demo: $(STAMP)
