@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 # real-time tests alone, so their deadlines are not judged on a machine the other worker loads.
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile -m "not serial" --durations=20
-	$(PY) -m pytest -q -m serial
+	$(PY) -m pytest -q -m serial || test $$? -eq 5  # 5: none collected (no rclpy here)
 
 demo: $(STAMP)
 	$(VENV)/bin/festgp demo --out out/demo
