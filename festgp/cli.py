@@ -103,9 +103,7 @@ def sim(
 ) -> None:
     """Closed-loop simulation: writes the bag, summary.json and plots to OUT."""
     chk.check_sim(
-        track=track,
         controller=controller,
-        plant=plant,
         out=out,
         caution=caution,
         mpc_config=mpc_config,
@@ -116,12 +114,13 @@ def sim(
     )
     import json
 
+    from festgp.factory import MPC_CONTROLLERS
     from festgp.session import simulate
 
     options = {} if caution is None else {"caution": caution}
     if gp is not None:
         options["gp"] = str(gp)
-    if controller.startswith(("mpc", "linear-mpc", "gp-")):
+    if controller in MPC_CONTROLLERS:
         if mpc_config is not None:
             options["config"] = str(mpc_config)
         if delay is not None:

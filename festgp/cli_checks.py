@@ -112,10 +112,10 @@ def controller_options(
     ``--mpc-config``, ``--delay`` and ``--mapping`` only an MPC, ``--gp`` only (and always) a
     GP-MPC, ``--caution`` only a baseline; the files named are read."""
     from festgp.control.baselines import BASELINES
-    from festgp.factory import CONTROLLERS
+    from festgp.factory import CONTROLLERS, GP_CONTROLLERS, MPC_CONTROLLERS
 
     choice("--controller", controller, sorted(CONTROLLERS if allowed is None else allowed))
-    is_gp = controller.startswith("gp-")
+    is_gp = controller in GP_CONTROLLERS
     if controller in BASELINES:
         given = {"--mpc-config": mpc_config, "--delay": delay, "--mapping": mapping or None}
         for option, value in given.items():
@@ -123,7 +123,7 @@ def controller_options(
                 raise OptionError(
                     option,
                     f"only the MPC controllers take it; {controller} would ignore it "
-                    f"(MPC controllers: {', '.join(sorted(set(CONTROLLERS) - set(BASELINES)))})",
+                    f"(MPC controllers: {', '.join(sorted(MPC_CONTROLLERS))})",
                 )
     elif caution is not None:
         raise OptionError(
@@ -131,7 +131,7 @@ def controller_options(
             f"only pure-pursuit and stanley take it; {controller}'s speed comes from its MPC "
             "settings (--mpc-config)",
         )
-    gp_names = ", ".join(sorted(c for c in CONTROLLERS if c.startswith("gp-")))
+    gp_names = ", ".join(sorted(GP_CONTROLLERS))
     if gp is not None and not is_gp:
         raise OptionError("--gp", f"only the GP controllers take a GP file ({gp_names})")
     if is_gp and gp is None:
@@ -236,9 +236,7 @@ def check_tyre_fit(rig: Path, pressure_kpa: float, fz0: float) -> None:
 
 def check_sim(
     *,
-    track: str,
     controller: str,
-    plant: str,
     out: Path,
     caution: float | None,
     mpc_config: Path | None,
@@ -247,17 +245,12 @@ def check_sim(
     gp: Path | None,
     controller_car: Path | None,
 ) -> None:
-    """``festgp sim``: options, the track, plant, car, MPC and GP files, and ``--out``."""
-    from festgp.physics.params import load_car
-    from festgp.sim.config import load_plant_config
-    from festgp.track import load_track
-
+    """``festgp sim``: options, the MPC, GP and controller-car files, and ``--out`` (the track
+    and plant :func:`festgp.session.simulate` loads itself before it writes anything)."""
     controller_options(
         controller, mpc_config=mpc_config, delay=delay, mapping=mapping, gp=gp, caution=caution
     )
     output("--out", out)
-    load_track(track)
-    load_car(load_plant_config(plant).car_path())
     _car("--controller-car", controller_car)
 
 
@@ -279,10 +272,10 @@ def check_replay(
 ) -> None:
     """``festgp replay``: a controller the loop can run without a GP, ``--out`` apart from
     ``--bag``, the car, and a track the bag was driven on."""
-    from festgp.factory import CONTROLLERS
+    from festgp.factory import CONTROLLERS, GP_CONTROLLERS
     from festgp.track import load_track
 
-    allowed = sorted(c for c in CONTROLLERS if not c.startswith("gp-"))
+    allowed = sorted(set(CONTROLLERS) - GP_CONTROLLERS)
     controller_options(controller, mpc_config=mpc_config, allowed=allowed)
     existing("--bag", bag, kind="any")
     if out is not None:

@@ -718,9 +718,7 @@ def test_the_good_inputs_of_the_table_pass(files):
         features="vx,vy,r,delta,a",
     )
     chk.check_sim(
-        track="festgp-trackdrive",
         controller="gp-mpc",
-        plant="fest18_real",
         out=files / "new",
         caution=None,
         mpc_config=None,
