@@ -306,9 +306,7 @@ def force_request(system: PlantSystem, a_cmd, vx):
     """ECU: m a (+ drag feed-forward), limited by motor torque, power and brakes (N)."""
     p, fl = system.params, system.flags
     ch, li = p.chassis, p.limits
-    force = ch.mass_kg * a_cmd
-    if fl.aero:
-        force = force + p.aero.drag_n(vx)
+    force = ch.mass_kg * a_cmd + _drag(system, vx)
     if fl.drivetrain:
         torque_limit = li.motor_count * li.motor_torque_nm * li.gear_ratio / ch.wheel_radius_m
         power_limit = li.max_power_w / jnp.maximum(vx, 1.0)
