@@ -15,6 +15,8 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from closed_loop import bench_closed_loop  # bench/closed_loop.py, beside this script
+from closed_loop import table as closed_loop_table
 from sysid_bench import bench_sysid  # bench/sysid_bench.py, beside this script
 
 import festgp
@@ -92,35 +94,6 @@ def bench_tyre_fit() -> dict:
         "fit_wall_s": wall,
         "rms_residual_n": float(result.rms_n),
     }
-
-
-def bench_simulation() -> dict:
-    """Closed-loop simulation speed (simulated s per wall s), pure pursuit on the FEST18 plant."""
-    import tempfile
-
-    from festgp.session import simulate
-
-    out = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        simulate(
-            "festgp-trackdrive", laps=1, out=Path(tmp) / "warm", record=False, show_progress=False
-        )  # jit warm-up
-        for record in (False, True):
-            res = simulate(
-                "festgp-trackdrive",
-                laps=2,
-                out=Path(tmp) / f"r{record}",
-                record=record,
-                show_progress=False,
-            )
-            s = res.summary
-            out["with_bag" if record else "no_bag"] = {
-                "sim_time_s": s["sim_time_s"],
-                "wall_time_s": s["wall_time_s"],
-                "real_time_factor": s["real_time_factor"],
-                "controller_step_ms": s["step_time_ms"],
-            }
-    return out
 
 
 FSG_TRACK = Path(__file__).resolve().parents[2] / "shared/data/tracks/fssim/FSG.yaml"
@@ -297,9 +270,8 @@ def _table(results: dict) -> str:
         label = f"system identification, {f['laps']} synthetic laps ({f['windows']} windows)"
         fits = " / ".join(f"{s:.1f}" for s in f["fit_s"])
         lines.append(f"{label:<60} {fits:>10} s (cold / warm)")
-    for key, r in results.get("simulation", {}).items():
-        label = f"closed loop, pure pursuit, 1 kHz plant ({key.replace('_', ' ')})"
-        lines.append(f"{label:<60} {r['real_time_factor']:>9.1f} x real time")
+    if "closed_loop" in results:
+        lines.append(closed_loop_table(results["closed_loop"]))
     m = results.get("mpc", {})
     if "mpc" in m:
         r, ip = m["mpc"], m["ipopt_same_problems"]["solve_ms"]
@@ -370,7 +342,7 @@ def main() -> None:
         "model": [bench_model(params, s) for s in (1, 4)],
         "tyre_fit": bench_tyre_fit(),
         "sysid": {k: v for k, v in bench_sysid().items() if k != "table"},
-        "simulation": bench_simulation(),
+        "closed_loop": bench_closed_loop(),
         "mpc": bench_mpc(),
         "gp_mpc": bench_gp_mpc(),
     }

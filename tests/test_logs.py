@@ -354,6 +354,102 @@ def test_bad_arguments_rejected_before_anything_is_written(tmp_path):
             rec.imu(math.nan, 0.0, 0.0, 0.0)
 
 
+def _raw_by_topic(path) -> dict[str, list[tuple[int, bytes]]]:
+    from festgp.logs.bag import open_reader
+
+    reader = open_reader(path)
+    try:
+        out: dict[str, list[tuple[int, bytes]]] = {}
+        for conn, log_ns, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((int(log_ns), bytes(raw)))
+        return out
+    finally:
+        reader.close()
+
+
+def test_batches_write_the_same_messages_as_one_at_a_time(tmp_path):
+    """Each ``*_batch`` method writes, byte for byte, the messages (and log times) that the
+    one-message method writes row by row, NaN, -0.0 and a yaw across +-pi included."""
+    rng = np.random.default_rng(3)
+    n = 7
+    t = 12.5 + 0.01 * np.arange(n) + 1e-4 / 3
+    arrive = t + 0.1
+    states = rng.normal(0.0, 3.0, (n, 7))
+    states[:, 2] = [3.1, -3.1, math.pi, -0.0, 0.5, -2.0, 1e-9]
+    states[3, 4] = math.nan
+    extras = rng.normal(0.0, 1.0, (n, 2))
+    vals = rng.normal(0.0, 2.0, (n, 6))
+    vals[1, 0] = -0.0
+    one, many = tmp_path / "one", tmp_path / "many"
+    with BagRecorder(one, extra_state_fields=EXTRAS) as rec:
+        for i in range(n):
+            rec.ground_truth(t[i], states[i], extras[i])
+            rec.imu(t[i], *vals[i, :3], log_time_s=arrive[i])
+            rec.wheel_speeds(t[i], vals[i, :4])
+            rec.steering(t[i], vals[i, 4], vals[i, 5], log_time_s=arrive[i])
+            rec.slam_odom(t[i], arrive[i], *vals[i])
+            rec.slam_odom(t[i], arrive[i], *vals[i], pos_std=0.5)
+            with rec._lock:  # the command as serialize_cdr writes it (command() uses a layout)
+                pos = [float(v) for v in vals[i, :4]]
+                msg = rec._joint_state(round(t[i] * NS), T.BASE_FRAME, T.COMMAND_FIELDS, pos)
+            rec._write(T.COMMAND, msg, round(t[i] * NS))
+    with BagRecorder(many, extra_state_fields=EXTRAS) as rec:
+        rec.ground_truth_batch(t, states, extras)
+        rec.imu_batch(t, vals[:, 0], vals[:, 1], vals[:, 2], log_time_s=arrive)
+        rec.wheel_speeds_batch(t, vals[:, :4])
+        rec.steering_batch(t, vals[:, 4], vals[:, 5], log_time_s=arrive)
+        for i in range(n):  # alternating settings: each keeps its own layout
+            rec.slam_odom_batch(t[i : i + 1], arrive[i : i + 1], vals[i : i + 1])
+            rec.slam_odom_batch(t[i : i + 1], arrive[i : i + 1], vals[i : i + 1], pos_std=0.5)
+        for i in range(n):
+            rec.command(t[i], *vals[i, :4])
+        rec.imu_batch([], [], [], [])  # nothing to write: no connection, no count
+    a, b = _raw_by_topic(one), _raw_by_topic(many)
+    assert set(a) == set(b) and len(a) == 7
+    for topic in a:
+        assert a[topic] == b[topic], topic
+    counts = read_run_metadata(many)["recorder"]["message_counts"]
+    assert counts == {k: len(v) for k, v in a.items()}
+
+
+def test_batches_fill_and_close_mcap_chunks_like_single_messages(tmp_path):
+    """Enough batched messages for several 1 MiB chunks, interleaved over two topics: read
+    back in log-time order exactly as written one at a time."""
+    n = 3000
+    t = 0.001 * np.arange(n * 10).reshape(10, n)
+    w = np.arange(n * 40, dtype=float).reshape(10, n, 4)
+    one, many = tmp_path / "one", tmp_path / "many"
+    with BagRecorder(one) as rec:
+        for b in range(10):
+            for i in range(n):
+                rec.wheel_speeds(t[b, i], w[b, i])
+            for i in range(n):
+                rec.imu(t[b, i], w[b, i, 0], w[b, i, 1], w[b, i, 2])
+    with BagRecorder(many) as rec:
+        for b in range(10):
+            rec.wheel_speeds_batch(t[b], w[b])
+            rec.imu_batch(t[b], w[b, :, 0], w[b, :, 1], w[b, :, 2])
+    assert (many / "many.mcap").stat().st_size > 3 * 2**20
+    assert _raw_by_topic(one) == _raw_by_topic(many)
+    assert bag_topics(one) == bag_topics(many)
+    assert verify_bag(many)
+
+
+def test_batch_arguments_are_checked(tmp_path):
+    with BagRecorder(tmp_path / "b", extra_state_fields=("slip",)) as rec:
+        with pytest.raises(ValueError, match="extras"):
+            rec.ground_truth_batch([0.0], np.zeros((1, 7)))
+        with pytest.raises(ValueError, match=r"\(N, 7\)"):
+            rec.ground_truth_batch([0.0], np.zeros((1, 6)), np.zeros((1, 1)))
+        with pytest.raises(ValueError, match="stamps"):
+            rec.steering_batch([0.0], [0.0, 1.0], [0.0, 1.0])
+        with pytest.raises(ValueError, match=">= 0"):
+            rec.imu_batch([0.1, -0.1], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
+        with pytest.raises(ValueError, match="finite"):
+            rec.wheel_speeds_batch([math.nan], np.zeros((1, 4)))
+    assert bag_topics(tmp_path / "b") == {}
+
+
 # ---- errors ----------------------------------------------------------------------------------
 
 

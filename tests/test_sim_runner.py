@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from festgp.session import simulate
 from festgp.sim.config import load_plant_config
 from festgp.sim.plant import DoubleTrackPlant
 from festgp.sim.runner import GT_EXTRAS, run_closed_loop
-from festgp.track import load_track
+from festgp.track import Track, load_track
 from festgp.track.laps import LapCounter
 
 SUMMARY_KEYS = {
@@ -152,3 +153,138 @@ def test_crash_mid_run_leaves_a_readable_bag(tmp_path, real_plant, params):
     # Every command decided before the crash (30 steps plus the ticks before the first pose).
     assert 30 <= topics["/control/command"].count <= 33
     assert topics["/ground_truth/state"].count > 100
+
+
+class _Wrapped:
+    """A plant that passes everything to ``inner`` (the members the runner uses)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.car, self.config, self.dt_s = inner.car, inner.config, inner.dt_s
+
+    def reset(self, *a, **k):
+        self.inner.reset(*a, **k)
+
+    def rack_target(self, delta):
+        return self.inner.rack_target(delta)
+
+    def advance(self, a, delta, duration_s):
+        return self.inner.advance(a, delta, duration_s)
+
+
+class _GoesNaN(_Wrapped):
+    """The body state turns NaN from ``at_s`` on (the runner must stop before reading it)."""
+
+    at_s = 1.5
+
+    def advance(self, a, delta, duration_s):
+        out = self.inner.advance(a, delta, duration_s)
+        t = np.asarray(out.time_s)
+        body = np.array(out.body)
+        body[t >= self.at_s - 1e-9, 4] = np.nan
+        return out._replace(body=body)
+
+
+def test_non_finite_plant_state_ends_the_run_before_any_metric(tmp_path, real_plant, params):
+    """Issue 21: one clear message naming the time, no RuntimeWarning from the metrics (every
+    warning is an error here), nothing of the bad chunk logged, and the bag finalised."""
+    import warnings
+
+    from festgp.logs.bag import recorder_status
+
+    track = load_track("festgp-trackdrive")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with BagRecorder(tmp_path / "bag", extra_state_fields=GT_EXTRAS) as rec:
+            res = run_closed_loop(track, PurePursuit(params), _GoesNaN(real_plant), recorder=rec)
+    s = res.summary
+    assert s["aborted"] == "plant state not finite at t = 1.500 s"
+    assert np.all(np.isfinite(res.body)) and res.t[-1] < 1.5
+    assert math.isfinite(s["max_abs_vy_mps"]) and math.isfinite(s["max_abs_lateral_error_m"])
+    assert recorder_status(tmp_path / "bag") == ("complete", None)
+    ds = load_dataset(tmp_path / "bag", rate_hz=20.0)
+    assert np.all(np.isfinite(ds.gt("vy"))) and ds.t[-1] < 1.5
+
+
+class _Steers(_Wrapped):
+    """A plant with its own, narrower steering range."""
+
+    max_steer_rad = 0.05
+
+
+class _TurnLeft:
+    """Asks for the full steering rate to the left, always."""
+
+    name, rate_hz = "left", 20.0
+
+    def reset(self, track):
+        pass
+
+    def step(self, est):
+        return Command(0.5, 10.0)
+
+    def prepare(self):
+        pass
+
+    def statistics(self):
+        return {}
+
+
+def test_runner_clips_steering_to_the_plants_own_limit(real_plant):
+    """Issue 21: the plant's ``max_steer_rad`` bounds the commanded angle; without one, its
+    car's limit does (as before)."""
+    track = load_track("acceleration")
+    res = run_closed_loop(track, _TurnLeft(), _Steers(real_plant), max_time_s=2.0)
+    assert np.max(res.delta_cmd) == pytest.approx(0.05, abs=1e-12)
+    wide = float(real_plant.car.params.limits.max_steer_rad)
+    assert wide > 0.1
+    res = run_closed_loop(track, _TurnLeft(), _Wrapped(real_plant), max_time_s=2.0)
+    assert np.max(res.delta_cmd) == pytest.approx(wide, abs=1e-12)
+
+
+def test_cone_search_near_the_car_finds_what_a_search_over_all_cones_finds():
+    """The k-d tree picks the cones near each chunk's footprints: the same clearances and hits
+    as comparing every cone with every footprint, chunk by chunk, on a path that brushes
+    cones."""
+    from festgp.sim.metrics import RunMetrics, cone_clearances
+
+    track = load_track("festgp-trackdrive")
+    rng = np.random.default_rng(2)
+    s = np.linspace(0.0, 0.6 * track.length, 3000)
+    smp = track.interpolate(s)
+    lateral = 1.3 * np.sin(s / 7.0) + rng.normal(0.0, 0.05, len(s))
+    xy = smp.xy + lateral[:, None] * np.column_stack([-np.sin(smp.psi), np.cos(smp.psi)])
+    body = np.column_stack([xy, smp.psi + 0.1 * np.sin(s), np.zeros((len(s), 3))])
+    m = RunMetrics(track)
+    hits, best = set(), np.inf
+    for lo in range(0, len(s), 50):
+        chunk = body[lo : lo + 50]
+        m.update(s[lo : lo + 50] / 10.0, chunk, np.zeros((len(chunk), 4)), 0.001)
+        sub = chunk[::5]
+        corners = m.fp.corners(sub[:, 0], sub[:, 1], sub[:, 2])
+        near, clear = cone_clearances(m.cones, corners)
+        if len(near):
+            best = min(best, float(clear.min()))
+            hits |= {int(i) for i, c in zip(near, clear, strict=True) if np.any(c < 0.0)}
+    assert hits and m.cones_hit == hits  # the path does hit cones
+    assert m.min_cone_clearance == best
+
+
+def test_track_limit_violations_are_entries_across_chunks():
+    """Leaving the track counts once per exit, also when the exit spans two chunks."""
+    from festgp.sim.metrics import RunMetrics
+
+    x = np.linspace(0.0, 100.0, 101)
+    straight = Track.from_centre("straight", np.column_stack([x, 0 * x]), 2.0, 2.0, False)
+    n = 400
+    y = np.zeros(n)
+    y[50:120] = 2.5  # out (the footprint's edge is 0.7 m beyond the CoG) across chunk 1 / 2
+    y[200:230] = -2.5  # out within chunk 4
+    y[300:301] = 1.6  # one sample out
+    xs = np.linspace(5.0, 60.0, n)
+    body = np.column_stack([xs, y, np.zeros((n, 4))])
+    m = RunMetrics(straight)
+    for lo in range(0, n, 100):
+        m.update(xs[lo : lo + 100], body[lo : lo + 100], np.zeros((100, 4)), 0.001, every=1)
+    assert m.violations == 3
+    assert m.time_outside_s == pytest.approx((70 + 30 + 1) * 0.001)

@@ -86,8 +86,58 @@ def test_project_with_s_guess_searches_a_window():
     t = straight_track(50.0)
     s, e, _ = t.project(np.array([30.0, 0.4]), s_guess=28.0)
     assert s == pytest.approx(30.0) and e == pytest.approx(0.4)
-    s, _, _ = t.project(np.array([30.0, 0.4]), s_guess=5.0, window_m=5.0)
-    assert s == pytest.approx(10.0, abs=t.spacing)  # clipped to the window's end
+    # the nearest point in the window is its end and the line goes on: the global search
+    s, e, _ = t.project(np.array([30.0, 0.4]), s_guess=5.0, window_m=5.0)
+    assert s == pytest.approx(30.0) and e == pytest.approx(0.4)
+    s, e, _ = t.project(np.array([[30.0, 0.4], [6.0, -0.2]]), s_guess=5.0, window_m=5.0)
+    assert s == pytest.approx([30.0, 6.0]) and e == pytest.approx([0.4, -0.2])
+
+
+def _nearest_brute(track, q):
+    """Distance from points q (M, 2) to the nearest point of the whole centre line."""
+    a, d, _, _ = track._segments
+    t = np.clip(np.sum((q[:, None] - a) * d, -1) / np.sum(d * d, -1), 0.0, 1.0)
+    foot = a + t[..., None] * d
+    return np.sqrt(np.min(np.sum((q[:, None] - foot) ** 2, -1), axis=1))
+
+
+def test_windowed_projection_is_the_global_one_near_the_line():
+    """Points within 2 m of a winding closed line, guesses up to 4 m off (the narrow window),
+    6-12 m (the caller's) and 22 m (past it: the global search): the same answers as the
+    global search, bit for bit, at the true nearest distance."""
+    th = np.linspace(0.0, 2.0 * np.pi, 300, endpoint=False)
+    r = 30.0 + 6.0 * np.sin(3.0 * th)
+    t = Track.from_centre("wavy", np.column_stack([r * np.cos(th), r * np.sin(th)]), 3, 3, True)
+    rng = np.random.default_rng(4)
+    s_true = rng.uniform(0.0, t.length, 400)
+    smp = t.interpolate(s_true)
+    lateral = rng.uniform(-2.0, 2.0, 400)
+    q = smp.xy + lateral[:, None] * np.column_stack([-np.sin(smp.psi), np.cos(smp.psi)])
+    s_g, e_g, i_g = t.project(q)
+    found = np.hypot(*(q - t.interpolate(s_g).xy).T)  # distance to the point found
+    assert np.allclose(found, _nearest_brute(t, q), atol=1e-9)
+    sign = rng.choice([-1.0, 1.0], 400)
+    for off in (rng.uniform(-4.0, 4.0, 400), sign * rng.uniform(6, 12, 400), sign * 22.0):
+        s_w, e_w, i_w = t.project(q, s_guess=(s_true + off) % t.length, window_m=15.0)
+        assert np.array_equal(s_w, s_g) and np.array_equal(e_w, e_g) and np.array_equal(i_w, i_g)
+    for k in range(0, 400, 40):  # one scalar guess per point: the slice path
+        got = t.project(q[k], s_guess=float(s_true[k]) - 3.0)
+        assert got == (float(s_g[k]), float(e_g[k]), int(i_g[k]))
+
+
+def test_self_crossing_track_keeps_the_guessed_lap():
+    """On a self-crossing layout a failed window is not redone globally: the guess decides."""
+    t0 = circle_track(10.0)
+    two = np.concatenate([t0.centre, t0.centre])
+    t = Track(
+        "twice", two, 2.0, 2.0, closed=True, s=np.arange(len(two)) * t0.spacing,
+        psi=np.concatenate([t0.psi, t0.psi + 2 * np.pi]),
+        kappa=np.concatenate([t0.kappa, t0.kappa]), length=2 * t0.length, self_crossing=True,
+    )  # fmt: skip
+    p = t0.centre[10] + 0.3 * t0.normal[10]
+    for lap in (0, 1):
+        s, _, _ = t.project(p, s_guess=t0.s[10] + lap * t0.length + 1.0)
+        assert s == pytest.approx(t0.s[10] + lap * t0.length, abs=t0.spacing)
 
 
 def test_heading_error_wraps():

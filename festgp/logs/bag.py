@@ -28,6 +28,7 @@ import hashlib
 import json
 import math
 import shutil
+import struct
 import threading
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -57,6 +58,11 @@ _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _NS = 1_000_000_000
 
 DIAG_LEVELS = {"ok": 0, "warn": 1, "error": 2, "stale": 3}
+
+SLAM_STD = {"pos_std": 0.05, "yaw_std": 0.01, "vel_std": 0.1, "yaw_rate_std": 0.02}
+"""Default standard deviations written into ``/slam/odom`` covariances (m, rad, m/s, rad/s)."""
+IMU_STD = {"gyro_std": 0.005, "accel_std": 0.05}
+"""Default standard deviations written into ``/imu/data`` covariances (rad/s, m/s^2)."""
 
 
 def typestore():
@@ -105,6 +111,114 @@ def _diag6(d: Sequence[float]) -> np.ndarray:
     c = np.zeros(36)
     c[::7] = d
     return c
+
+
+class _CdrLayout:
+    """The CDR bytes of one message layout whose only varying parts are its ``header.stamp``
+    and some float64 fields: a template and the byte offsets of those parts, found by
+    serialising a probe message with distinct sentinel values (so any message the ``build``
+    function makes is written exactly as ``serialize_cdr`` would write it).
+
+    ``build(ns, values)`` makes the message for a stamp (ns) and ``n_values`` float64 values.
+    """
+
+    _SEC, _NSEC = 0x5EC0_1D5A, 0x1D_C0DE  # probe stamp: sec, nanosec
+    _MAX_SEC = 2**31 - 1
+
+    def __init__(self, build, n_values: int):
+        probe = 1234.5 + np.arange(n_values) * 0.0078125 + 1.0e-3 / 3.0
+        msg = build(self._SEC * _NS + self._NSEC, probe)
+        raw = bytes(_TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
+        self.msgtype = msg.__msgtype__
+        self.template = raw
+        self.sec = self._find(raw, self._SEC.to_bytes(4, "little"))
+        self.nsec = self._find(raw, self._NSEC.to_bytes(4, "little"))
+        offs = [self._find(raw, np.float64(v).tobytes()) for v in probe]
+        self.runs: list[tuple[int, int, int]] = []  # (byte offset, first value, count)
+        for j, o in enumerate(offs):
+            last = self.runs[-1] if self.runs else None
+            if last is not None and last[0] + 8 * last[2] == o and last[1] + last[2] == j:
+                self.runs[-1] = (last[0], last[1], last[2] + 1)
+            else:
+                self.runs.append((o, j, 1))
+        self._packs = [(struct.Struct(f"<{k}d").pack_into, o, j, k) for o, j, k in self.runs]
+
+    @staticmethod
+    def _find(raw: bytes, needle: bytes) -> int:
+        at = raw.find(needle)
+        if at < 0 or raw.find(needle, at + 1) >= 0:
+            raise RuntimeError(f"CDR layout probe {needle.hex()} not found exactly once")
+        return at
+
+    def serialize(self, ns: list[int], values: list[list[float]]) -> list[bytes]:
+        """One serialised message per stamp (ns) and row of values (Python numbers: a few
+        messages a call, where struct packing beats numpy's per-call cost)."""
+        template, packs = self.template, self._packs
+        out = []
+        for stamp, row in zip(ns, values, strict=True):
+            sec = stamp // _NS
+            if sec > self._MAX_SEC:
+                raise ValueError("stamp beyond the int32 seconds of builtin_interfaces/Time")
+            buf = bytearray(template)
+            _I32.pack_into(buf, self.sec, sec)
+            _U32.pack_into(buf, self.nsec, stamp % _NS)
+            for pack, o, j, k in packs:
+                pack(buf, o, *row[j : j + k])
+            out.append(bytes(buf))
+        return out
+
+
+_I32, _U32 = struct.Struct("<i"), struct.Struct("<I")
+_RECORD_HEAD = struct.Struct("<BQHIQQ")
+"""An mcap message record's head: op 0x05, record length, channel id, sequence, log and publish
+time (ns)."""
+
+
+_MCAP_CHUNK_BYTES = 2**20
+"""rosbags' mcap writer closes a chunk once it holds more than this."""
+
+
+def _append_mcap(writer, conn, log_ns: list[int], blobs: list[bytes]) -> bool:
+    """Append N message records (mcap op 0x05) to the open chunk of a rosbags mcap writer in
+    one write, with the bookkeeping its ``write`` does per message (chunk index, channel
+    statistics, time spans, counts). False (nothing written) for any other writer or
+    compression: the caller then writes message by message."""
+    storage = getattr(writer, "storage", None)
+    ok = (
+        type(storage).__name__ == "McapWriter"
+        and getattr(writer, "compression_mode", None) is not None
+        and writer.compression_mode.name == "NONE"
+        and all(hasattr(storage, a) for a in ("chunk", "channel_stats", "close_chunk"))
+        and all(hasattr(writer, a) for a in ("counts", "min_timestamp", "max_timestamp"))
+    )
+    if not ok:
+        return False
+    chunk, cid = storage.chunk, conn.id
+    at = chunk.bio.tell()
+    parts, index = [], chunk.msgs[cid]
+    for ts, blob in zip(log_ns, blobs, strict=True):
+        parts.append(_RECORD_HEAD.pack(0x05, 22 + len(blob), cid, 0, ts, ts))
+        parts.append(blob)
+        index.append((ts, at))
+        at += 31 + len(blob)
+    lo, hi = min(log_ns), max(log_ns)
+    storage.message_start_time = min(lo, storage.message_start_time)
+    storage.message_end_time = max(hi, storage.message_end_time)
+    storage.channel_stats[cid] += len(blobs)
+    chunk.message_start_time = min(lo, chunk.message_start_time)
+    chunk.message_end_time = max(hi, chunk.message_end_time)
+    chunk.bio.write(b"".join(parts))
+    if chunk.bio.tell() > _MCAP_CHUNK_BYTES:
+        storage.close_chunk()
+    writer.counts[cid] += len(blobs)
+    writer.min_timestamp = min(lo, writer.min_timestamp)
+    writer.max_timestamp = max(hi, writer.max_timestamp)
+    return True
+
+
+def _times_ns(t, what: str) -> list[int]:
+    """Seconds -> integer nanoseconds as :func:`to_ns`, for a sequence of times."""
+    return [to_ns(v, what) for v in np.asarray(t, dtype=np.float64).reshape(-1).tolist()]
 
 
 def _jsonable(value: Any, where: str) -> Any:
@@ -206,6 +320,7 @@ class BagRecorder:
         self._created = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         self._writer = None
         self._files: dict[str, dict] = {}
+        self._layouts: dict[str, _CdrLayout] = {}
         self.closed = False
 
         self._prepare_folder(overwrite)
@@ -316,11 +431,15 @@ class BagRecorder:
         )
 
     def _odometry(self, ns: int, x, y, yaw, vx, vy, r, pose_cov, twist_cov):
+        _, _, qz, qw = yaw_to_quaternion(yaw)
+        return self._odometry_q(ns, x, y, qz, qw, vx, vy, r, pose_cov, twist_cov)
+
+    def _odometry_q(self, ns: int, x, y, qz, qw, vx, vy, r, pose_cov, twist_cov):
         g = "geometry_msgs/msg/"
-        qx, qy, qz, qw = yaw_to_quaternion(yaw)
+        qx = qy = 0.0
         pose = _m(g + "Pose")(
             position=_m(g + "Point")(x=float(x), y=float(y), z=0.0),
-            orientation=_m(g + "Quaternion")(x=qx, y=qy, z=qz, w=qw),
+            orientation=_m(g + "Quaternion")(x=qx, y=qy, z=float(qz), w=float(qw)),
         )
         twist = _m(g + "Twist")(
             linear=_m(g + "Vector3")(x=float(vx), y=float(vy), z=0.0),
@@ -348,10 +467,10 @@ class BagRecorder:
         vy: float,
         r: float,
         *,
-        pos_std: float = 0.05,
-        yaw_std: float = 0.01,
-        vel_std: float = 0.1,
-        yaw_rate_std: float = 0.02,
+        pos_std: float = SLAM_STD["pos_std"],
+        yaw_std: float = SLAM_STD["yaw_std"],
+        vel_std: float = SLAM_STD["vel_std"],
+        yaw_rate_std: float = SLAM_STD["yaw_rate_std"],
     ) -> None:
         """``/slam/odom``: pose valid at ``stamp_s``, arriving at ``log_time_s`` (s).
 
@@ -359,11 +478,15 @@ class BagRecorder:
         The standard deviations fill the covariance diagonals (z, roll, pitch: unobserved).
         """
         ns, log_ns = to_ns(stamp_s, "stamp_s"), to_ns(log_time_s, "log_time_s")
+        _, _, qz, qw = yaw_to_quaternion(yaw)
+        stds = (pos_std, yaw_std, vel_std, yaw_rate_std)
+        self._write(T.SLAM_ODOM, self._slam_msg(ns, x, y, qz, qw, vx, vy, r, *stds), log_ns)
+
+    def _slam_msg(self, ns, x, y, qz, qw, vx, vy, r, pos_std, yaw_std, vel_std, yaw_rate_std):
         u = T.UNOBSERVED_VARIANCE
         pose_cov = _diag6([pos_std**2, pos_std**2, u, u, u, yaw_std**2])
         twist_cov = _diag6([vel_std**2, vel_std**2, u, u, u, yaw_rate_std**2])
-        msg = self._odometry(ns, x, y, yaw, vx, vy, r, pose_cov, twist_cov)
-        self._write(T.SLAM_ODOM, msg, log_ns)
+        return self._odometry_q(ns, x, y, qz, qw, vx, vy, r, pose_cov, twist_cov)
 
     def imu(
         self,
@@ -373,16 +496,19 @@ class BagRecorder:
         ay: float,
         *,
         az: float = T.GRAVITY_MPS2,
-        gyro_std: float = 0.005,
-        accel_std: float = 0.05,
+        gyro_std: float = IMU_STD["gyro_std"],
+        accel_std: float = IMU_STD["accel_std"],
         log_time_s: float | None = None,
     ) -> None:
         """``/imu/data``: yaw rate (rad/s) and body accelerations (m/s^2); no orientation."""
         ns, log_ns = self._times(t, log_time_s)
+        self._write(T.IMU, self._imu_msg(ns, yaw_rate, ax, ay, az, gyro_std, accel_std), log_ns)
+
+    def _imu_msg(self, ns, yaw_rate, ax, ay, az, gyro_std, accel_std):
         g = "geometry_msgs/msg/"
         no_orientation = np.zeros(9)
         no_orientation[0] = -1.0
-        msg = _m("sensor_msgs/msg/Imu")(
+        return _m("sensor_msgs/msg/Imu")(
             header=_header(ns, T.IMU_FRAME),
             orientation=_m(g + "Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0),
             orientation_covariance=no_orientation,
@@ -391,7 +517,6 @@ class BagRecorder:
             linear_acceleration=_m(g + "Vector3")(x=float(ax), y=float(ay), z=float(az)),
             linear_acceleration_covariance=np.diag([accel_std**2] * 3).ravel(),
         )
-        self._write(T.IMU, msg, log_ns)
 
     def wheel_speeds(
         self, t: float, omegas4: Sequence[float], *, log_time_s: float | None = None
@@ -430,9 +555,13 @@ class BagRecorder:
     ) -> None:
         """``/control/command``: a (m/s^2), steering rate (rad/s), angle target (rad), rack (m)."""
         ns, log_ns = self._times(t, log_time_s)
-        pos = [float(a), float(ddelta), float(delta_target), float(rack_cmd)]
-        msg = self._joint_state(ns, T.BASE_FRAME, T.COMMAND_FIELDS, position=pos)
-        self._write(T.COMMAND, msg, log_ns)
+        pos = np.array([[float(a), float(ddelta), float(delta_target), float(rack_cmd)]])
+
+        def build(ns_, v):
+            return self._joint_state(ns_, T.BASE_FRAME, T.COMMAND_FIELDS, position=v)
+
+        layout = self._layout("command", build, 4)  # the bytes serialize_cdr writes, faster
+        self._write_many(T.COMMAND, layout, [log_ns], [ns], pos)
 
     def ground_truth(
         self,
@@ -475,6 +604,131 @@ class BagRecorder:
         zero = np.zeros(36)
         odom = self._odometry(ns, x[0], x[1], x[2], x[3], x[4], x[5], zero, zero)
         self._write(T.GT_ODOM, odom, log_ns)
+
+    # ---- batches: many messages of one topic in one call ------------------------------------
+
+    def _layout(self, key: str, build, n_values: int) -> _CdrLayout:
+        layout = self._layouts.get(key)
+        if layout is None:
+            layout = self._layouts[key] = _CdrLayout(build, n_values)
+        return layout
+
+    def _write_many(self, topic: str, layout: _CdrLayout, log_ns, ns, values) -> None:
+        """Write one message per row of ``values`` (stamps ``ns``, log times ``log_ns``), in
+        order, serialised from the layout's template."""
+        if len(log_ns) == 0:
+            return
+        blobs = layout.serialize(ns, np.asarray(values, dtype=np.float64).tolist())
+        with self._lock:
+            if self.closed:
+                raise RuntimeError(f"{self.path}: bag is closed; cannot record {topic}")
+            conn = self._conns.get(topic)
+            if conn is None:
+                conn = self._writer.add_connection(topic, layout.msgtype, typestore=_TYPESTORE)
+                self._conns[topic] = conn
+                self.counts[topic] = 0
+            if not _append_mcap(self._writer, conn, log_ns, blobs):
+                write = self._writer.write
+                for log_t, blob in zip(log_ns, blobs, strict=True):
+                    write(conn, log_t, blob)
+            self.counts[topic] += len(log_ns)
+            lo, hi = min(log_ns), max(log_ns)
+            self._t_min = lo if self._t_min is None else min(self._t_min, lo)
+            self._t_max = hi if self._t_max is None else max(self._t_max, hi)
+
+    def _batch_times(self, t, log_time_s, n: int) -> tuple[list[int], list[int]]:
+        ns = _times_ns(t, "stamp")
+        if len(ns) != n:
+            raise ValueError(f"{n} value rows need {n} stamps, got {len(ns)}")
+        log_ns = ns if log_time_s is None else _times_ns(log_time_s, "log_time_s")
+        if len(log_ns) != n:
+            raise ValueError(f"{n} value rows need {n} log times, got {len(log_ns)}")
+        return ns, log_ns
+
+    def ground_truth_batch(self, t, states, extras=None, *, log_time_s=None) -> None:
+        """:meth:`ground_truth` for N rows at once: ``t`` (N,), ``states`` (N, 7), ``extras``
+        (N, len(extra_state_fields)) in the declared order; the same messages, in row order."""
+        x = np.asarray(states, dtype=np.float64)
+        n_state, names = len(T.GT_STATE_FIELDS), self.extra_state_fields
+        if x.ndim != 2 or x.shape[1] != n_state:
+            raise ValueError(f"ground_truth_batch states need shape (N, {n_state}), got {x.shape}")
+        n = len(x)
+        if extras is None:
+            if names:
+                raise ValueError(f"ground_truth_batch needs extras for {names!r}")
+            extras = np.zeros((n, 0))
+        ex = np.asarray(extras, dtype=np.float64).reshape(n, -1)
+        if ex.shape[1] != len(names):
+            raise ValueError(f"ground_truth_batch extras need {len(names)} columns {names!r}")
+        ns, log_ns = self._batch_times(t, log_time_s, n)
+        fields = self.gt_fields
+
+        def state_msg(ns_, v):
+            return self._joint_state(ns_, T.MAP_FRAME, fields, position=v)
+
+        zero = np.zeros(36)
+
+        def odom_msg(ns_, v):
+            return self._odometry_q(ns_, *v, zero, zero)
+
+        js = self._layout("gt_state", state_msg, len(fields))
+        self._write_many(T.GT_STATE, js, log_ns, ns, np.concatenate([x, ex], axis=1))
+        quat = [yaw_to_quaternion(yaw)[2:] for yaw in x[:, 2].tolist()]
+        odom = np.column_stack([x[:, :2], np.array(quat).reshape(n, 2), x[:, 3:6]])
+        self._write_many(T.GT_ODOM, self._layout("gt_odom", odom_msg, 7), log_ns, ns, odom)
+
+    def imu_batch(
+        self, t, yaw_rate, ax, ay, *, az: float = T.GRAVITY_MPS2, log_time_s=None, **std
+    ) -> None:
+        """:meth:`imu` for N samples at once, in order (``std``: as :data:`IMU_STD`)."""
+        vals = np.column_stack([yaw_rate, ax, ay]).astype(np.float64)
+        ns, log_ns = self._batch_times(t, log_time_s, len(vals))
+        std = {**IMU_STD, **std}
+
+        def build(ns_, v):
+            return self._imu_msg(ns_, *v, az, std["gyro_std"], std["accel_std"])
+
+        key = f"imu {az!r} {sorted(std.items())!r}"
+        self._write_many(T.IMU, self._layout(key, build, 3), log_ns, ns, vals)
+
+    def wheel_speeds_batch(self, t, omegas, *, log_time_s=None) -> None:
+        """:meth:`wheel_speeds` for N samples at once: ``omegas`` (N, 4) fl, fr, rl, rr."""
+        w = np.asarray(omegas, dtype=np.float64)
+        if w.ndim != 2 or w.shape[1] != 4:
+            raise ValueError(f"wheel_speeds_batch needs (N, 4) wheel speeds, got {w.shape}")
+        ns, log_ns = self._batch_times(t, log_time_s, len(w))
+
+        def build(ns_, v):
+            return self._joint_state(ns_, T.BASE_FRAME, T.WHEEL_NAMES, velocity=v)
+
+        self._write_many(T.WHEEL_SPEEDS, self._layout("wheels", build, 4), log_ns, ns, w)
+
+    def steering_batch(self, t, rack_m, bicycle_angle_rad, *, log_time_s=None) -> None:
+        """:meth:`steering` for N samples at once."""
+        vals = np.column_stack([rack_m, bicycle_angle_rad]).astype(np.float64)
+        ns, log_ns = self._batch_times(t, log_time_s, len(vals))
+
+        def build(ns_, v):
+            return self._joint_state(ns_, T.BASE_FRAME, T.STEERING_JOINTS, position=v)
+
+        self._write_many(T.STEERING, self._layout("steering", build, 2), log_ns, ns, vals)
+
+    def slam_odom_batch(self, stamp_s, log_time_s, poses, **std) -> None:
+        """:meth:`slam_odom` for N samples at once: ``poses`` (N, 6) of x, y, yaw, vx, vy, r
+        (``std``: as :data:`SLAM_STD`)."""
+        p = np.asarray(poses, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 6:
+            raise ValueError(f"slam_odom_batch needs (N, 6) poses, got {p.shape}")
+        ns, log_ns = self._batch_times(stamp_s, log_time_s, len(p))
+        std = {**SLAM_STD, **std}
+
+        def build(ns_, v):
+            return self._slam_msg(ns_, *v, **std)
+
+        quat = [yaw_to_quaternion(yaw)[2:] for yaw in p[:, 2].tolist()]
+        vals = np.column_stack([p[:, :2], np.array(quat).reshape(len(p), 2), p[:, 3:6]])
+        key = f"slam {sorted(std.items())!r}"
+        self._write_many(T.SLAM_ODOM, self._layout(key, build, 7), log_ns, ns, vals)
 
     def diagnostics(
         self,

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from festgp.control.base import StateEstimate
+from festgp.memo import BoundedCache, value_key
 from festgp.mpc.config import Delay
 from festgp.mpc.learned import LearnedParams, augmented, vehicle_of
 from festgp.mpc.problem import IA, IDD
@@ -53,7 +54,7 @@ class CommandBuffer:
         return np.where(i >= 0, self.a[j], 0.0), np.where(i >= 0, self.delta[j], self.delta0)
 
 
-_CACHE: dict = {}
+_CACHE = BoundedCache(maxsize=8)
 
 
 def _compile(vehicle, learned: bool, dt: float):
@@ -101,10 +102,8 @@ class DelayPredictor:
         self._learned = isinstance(params, LearnedParams)
         self.dt = float(dt_s)
         self.m = self.BUCKET * math.ceil(math.ceil(max_horizon_s / dt_s) / self.BUCKET)
-        key = (id(self._vehicle), self._learned, self.dt)
-        if key not in _CACHE:  # the vehicle is kept in the entry, so its id stays unique
-            _CACHE[key] = (_compile(self._vehicle, self._learned, self.dt), self._vehicle)
-        self._run = _CACHE[key][0]
+        key = (value_key(self._vehicle), self._learned, self.dt)
+        self._run = _CACHE.get(key, lambda: _compile(self._vehicle, self._learned, self.dt))
         self._warm = False
 
     def _gp(self):

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
+from festgp.memo import value_key
 from festgp.mpc.learned import LearnedParams, vehicle_of
 from festgp.mpc.problem import IA, IDELTA, IS, IVS, NH, NV, NW, NZ, OCP
 
@@ -219,7 +220,8 @@ def make_assembler(ocp: OCP, structure: QPStructure, params):
     linearisation's dynamics defect (for convergence checks). The vehicle parameters of
     ``params`` are compiled in as constants (not passed as leaves on every call); only a GP
     (LearnedParams) is an argument, so an adapted GP of the same size runs without recompiling.
-    Other vehicle parameters than the built ones raise ``ValueError``.
+    Vehicle parameters of other values than the built ones raise ``ValueError`` (equal ones in
+    another object are accepted).
     """
     vehicle = vehicle_of(params)
     learned = isinstance(params, LearnedParams)
@@ -283,12 +285,18 @@ def make_assembler(ocp: OCP, structure: QPStructure, params):
 
     jitted = jax.jit(assemble_gp)
 
+    vehicle_key = value_key(vehicle)
+    equal = {id(vehicle): vehicle}  # parameter objects found equal to the compiled ones (kept)
+
     def assemble(zbar, wbar, pstage, x0, a_prev, params):
-        if vehicle_of(params) is not vehicle:
-            raise ValueError(
-                "this QP assembler was compiled for other vehicle parameters; build a new "
-                "RTISolver for these"
-            )
+        v = vehicle_of(params)
+        if equal.get(id(v)) is not v:
+            if value_key(v) != vehicle_key:
+                raise ValueError(
+                    "this QP assembler was compiled for other vehicle parameters; build a new "
+                    "RTISolver for these"
+                )
+            equal[id(v)] = v
         return jitted(zbar, wbar, pstage, x0, a_prev, params.gp if learned else None)
 
     assemble._cache_size = jitted._cache_size

@@ -26,27 +26,31 @@ from typing import Literal
 import jax
 import numpy as np
 
+from festgp.memo import BoundedCache, value_key
 from festgp.mpc.config import Calibration, Delay, Mapping, Reference, Solver, Uncertainty
 from festgp.mpc.learned import LearnedParams
 from festgp.mpc.problem import OCP
 from festgp.mpc.qp import QPStructure, StagePatterns, make_assembler
 from festgp.mpc.qp_backends import QPOutcome, SensitivityQPSolver, make_backend
 
-_CACHE: dict = {}
+_CACHE = BoundedCache(maxsize=8)
 
 
 def _params_key(params):
-    """Cache key of the parameters: the vehicle object, and for a GP its array shapes (a new
-    GP of the same size, e.g. after online adaptation, reuses the compiled problem)."""
+    """Cache key of the parameters: the vehicle's values (:func:`festgp.memo.value_key`), and
+    for a GP its array shapes (a new GP of the same size, e.g. after online adaptation, reuses
+    the compiled problem)."""
     if isinstance(params, LearnedParams):
         leaves, treedef = jax.tree_util.tree_flatten(params.gp)
-        return (id(params.vehicle), str(treedef), tuple(np.shape(v) for v in leaves))
-    return id(params)
+        shapes = tuple(np.shape(v) for v in leaves)
+        return ("gp", value_key(params.vehicle), str(treedef), shapes)
+    return value_key(params)
 
 
 def _compiled(ocp: OCP, params, sparse: bool):
     """QP structure and jitted assembler, shared by every solver of the same problem (the
-    compilation takes seconds; delay, mapping, reference and QP settings do not change it)."""
+    compilation takes seconds; delay, mapping, reference and QP settings do not change it), for
+    the most recently used problems (:class:`festgp.memo.BoundedCache`)."""
     cfg = ocp.config
     key_cfg = dataclasses.replace(
         cfg,
@@ -59,12 +63,13 @@ def _compiled(ocp: OCP, params, sparse: bool):
         source="",
     )
     key = (key_cfg, _params_key(params), sparse)
-    if key not in _CACHE:
+
+    def build():
         stage = StagePatterns.detect(ocp, params) if sparse else StagePatterns.dense()
         structure = QPStructure.build(ocp.n, stage)
-        _CACHE[key] = (structure, make_assembler(ocp, structure, params), params)
-    structure, assemble, _ = _CACHE[key]
-    return structure, assemble
+        return structure, make_assembler(ocp, structure, params)
+
+    return _CACHE.get(key, build)
 
 
 @dataclass(frozen=True)

@@ -4,8 +4,11 @@ Each control period: deliver the measurements that have *arrived* by now to the 
 bag, at their arrival time), ask the controller for a command (timed: compute time and deadline
 misses), let it prepare the next step if it can (``prepare()``, the RTI preparation phase: timed
 apart, as on the car it runs after the command is sent), integrate the steering rate into the
-commanded angle (clipped to the steering range), hold the command over the period while the
-plant integrates in 1 ms steps (one jitted scan), sample the sensors and update the metrics.
+commanded angle (clipped to the plant's steering range: its ``max_steer_rad`` where it states
+one, else its car's limit), hold the command over the period while the plant integrates in 1 ms
+steps (one jitted scan), sample the sensors, update the metrics and record the ground truth (one
+batch per period). A plant state that is not finite ends the run (``aborted``: "plant state not
+finite at t = ...") before the sensors, the metrics or the bag see it.
 Seeds make runs deterministic (sensor noise; the controller's compute time is measured, not
 simulated, so it does not change the run).
 """
@@ -77,6 +80,9 @@ def run_closed_loop(
     car = plant.car
     period = 1.0 / controller.rate_hz
     limits = car.params.limits
+    max_rate = float(limits.max_steer_rate_radps)
+    plant_steer = getattr(plant, "max_steer_rad", None)  # the plant's own range, if it says
+    max_steer = float(limits.max_steer_rad if plant_steer is None else plant_steer)
     sensors = SensorSuite(plant.config.sensors, car, seed=seed)
     estimator = Estimator(car)
     metrics = RunMetrics(track)
@@ -92,7 +98,6 @@ def run_closed_loop(
     infos = []
     deadline_misses = 0
     aborted = None
-    s_guess = None
     out = plant.advance(0.0, 0.0, period)  # one still period so the first pose can arrive
     pending.extend(sensors.sample(out))
     t = float(out.time_s[-1])
@@ -102,8 +107,8 @@ def run_closed_loop(
         pending = [m for m in pending if m.arrival_s > t + 1e-9]
         for m in arrived:
             estimator.update(m)
-            if recorder is not None:
-                _record(recorder, m)
+        if recorder is not None and arrived:
+            _record(recorder, arrived)
         est = estimator.estimate(t, delta_cmd)
         cmd, ms, prep_ms = Command(0.0, 0.0), 0.0, 0.0
         if est is not None:
@@ -117,23 +122,24 @@ def run_closed_loop(
         if not (math.isfinite(a) and math.isfinite(rate)):
             a, rate = -5.0, 0.0  # never apply garbage: brake in lane
             infos.append({"t": t, "fault": "non-finite command"})
-        rate = float(np.clip(rate, -limits.max_steer_rate_radps, limits.max_steer_rate_radps))
-        delta_cmd = float(
-            np.clip(delta_cmd + rate * period, -limits.max_steer_rad, limits.max_steer_rad)
-        )
+        rate = min(max(rate, -max_rate), max_rate)
+        delta_cmd = min(max(delta_cmd + rate * period, -max_steer), max_steer)
         if recorder is not None:
             recorder.command(t, a, rate, delta_cmd, float(plant.rack_target(delta_cmd)))
             if cmd.info:
                 recorder.diagnostics(t, {"step_ms": ms, **_scalars(cmd.info)})
         out = plant.advance(a, delta_cmd, period)
         out = type(out)(*(np.asarray(v) for v in out))  # one device->host copy per period
+        bad = _first_non_finite(out)
+        if bad is not None:  # before anything reads it: sensors, metrics, the bag
+            aborted = f"plant state not finite at t = {_step_time(out, bad, t, plant.dt_s):.3f} s"
+            break
         pending.extend(sensors.sample(out))
-        metrics.update(out.time_s, out.body, out.slip_rad, plant.dt_s)
+        _, e = metrics.update(out.time_s, out.body, out.slip_rad, plant.dt_s)
         if recorder is not None:
             _record_truth(recorder, out)
-        body = np.asarray(out.body[-1])
+        body = out.body[-1].copy()
         t = float(out.time_s[-1])
-        s_guess, e, _ = track.project(body[:2], s_guess=s_guess)
         log["t"].append(t)
         log["body"].append(body)
         log["dr"].append(float(out.delta_rad[-1]))
@@ -146,9 +152,6 @@ def run_closed_loop(
             infos.append(cmd.info)
         if progress is not None:
             progress(metrics.laps.laps_completed, t)
-        if not np.all(np.isfinite(body)):
-            aborted = "plant state not finite"
-            break
         if abs(e) > abort_lateral_m:
             aborted = f"left the track by {abs(e):.1f} m"
             break
@@ -193,37 +196,59 @@ def run_closed_loop(
     )
 
 
+_CHECKED = ("time_s", "body", "accel", "delta_rad", "rack_m", "wheel_omega_radps", "slip_rad")
+"""The :class:`~festgp.sim.plant.StepOutput` fields the runner, sensors and metrics read."""
+
+
+def _first_non_finite(out) -> int | None:
+    """Index of the first step with a non-finite value in a checked field, or None."""
+    arrays = [getattr(out, name) for name in _CHECKED]
+    if math.isfinite(sum(float(a.sum()) for a in arrays)):
+        return None
+    bad = np.zeros(len(out.time_s), dtype=bool)
+    for a in arrays:
+        bad |= ~np.isfinite(a.reshape(len(bad), -1)).all(axis=1)
+    return int(np.argmax(bad)) if bad.any() else None  # (else: a finite sum overflowed)
+
+
+def _step_time(out, i: int, t_start: float, dt_s: float) -> float:
+    """Time of step ``i`` of a chunk that began at ``t_start`` (from ``dt_s`` if not finite)."""
+    ti = float(out.time_s[i])
+    return ti if math.isfinite(ti) else t_start + (i + 1) * dt_s
+
+
 def _scalars(info: dict) -> dict:
     return {k: float(v) for k, v in info.items() if isinstance(v, int | float | np.floating)}
 
 
-def _record(rec, m) -> None:
-    v = m.values
-    if m.kind == "slam":
-        rec.slam_odom(m.stamp_s, m.arrival_s, *v)
-    elif m.kind == "imu":
-        rec.imu(m.stamp_s, v[0], v[1], v[2], log_time_s=m.arrival_s)
-    elif m.kind == "wheels":
-        rec.wheel_speeds(m.stamp_s, v, log_time_s=m.arrival_s)
-    elif m.kind == "rack":
-        rec.steering(m.stamp_s, v[0], v[1], log_time_s=m.arrival_s)
+def _record(rec, measurements) -> None:
+    """The measurements (in arrival order) into the bag: one batch per sensor."""
+    by_kind: dict[str, list] = {}
+    for m in measurements:
+        by_kind.setdefault(m.kind, []).append(m)
+    for kind, ms in by_kind.items():
+        stamps = [m.stamp_s for m in ms]
+        arrivals = [m.arrival_s for m in ms]
+        values = np.array([m.values for m in ms], dtype=float)
+        if kind == "slam":
+            rec.slam_odom_batch(stamps, arrivals, values)
+        elif kind == "imu":
+            rec.imu_batch(stamps, values[:, 0], values[:, 1], values[:, 2], log_time_s=arrivals)
+        elif kind == "wheels":
+            rec.wheel_speeds_batch(stamps, values, log_time_s=arrivals)
+        elif kind == "rack":
+            rec.steering_batch(stamps, values[:, 0], values[:, 1], log_time_s=arrivals)
 
 
 GT_EXTRAS = ("rack_m", "ax", "ay", "slip_fl", "slip_fr", "slip_rl", "slip_rr", "mu_fl")
 
 
 def _record_truth(rec, out, every: int = 10) -> None:
-    """Ground truth at 100 Hz (every 10th 1 ms step)."""
-    t = np.asarray(out.time_s)
-    body = np.asarray(out.body)
-    delta = np.asarray(out.delta_rad)
-    rack = np.asarray(out.rack_m)
-    acc = np.asarray(out.accel)
-    slip = np.asarray(out.slip_rad)
-    mu = np.asarray(out.mu_scale)
-    for i in range(every - 1, len(t), every):
-        extras = [rack[i], acc[i, 0], acc[i, 1], *slip[i], mu[i, 0]]
-        rec.ground_truth(float(t[i]), [*body[i], delta[i]], extras)
+    """Ground truth at 100 Hz (every 10th 1 ms step), in one batch."""
+    i = slice(every - 1, None, every)
+    states = np.column_stack([out.body[i], out.delta_rad[i]])
+    extras = np.column_stack([out.rack_m[i], out.accel[i], out.slip_rad[i], out.mu_scale[i, 0]])
+    rec.ground_truth_batch(out.time_s[i], states, extras)
 
 
 def write_summary(summary: dict, folder: Path) -> Path:

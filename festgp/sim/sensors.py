@@ -38,6 +38,10 @@ class Measurement:
     values: tuple[float, ...]
 
 
+_SLAM_VELOCITY_NOISE = np.array([1.0, 1.0, 0.1])
+"""SLAM velocity noise per component, in units of ``velocity_noise_mps`` (v_x, v_y, r)."""
+
+
 class SensorSuite:
     """Samples the ground truth at the sensors' rates; deterministic for a given seed."""
 
@@ -54,7 +58,7 @@ class SensorSuite:
         # The nominal rack -> bicycle-angle map, tabulated once (plain numpy in the loop).
         rack = np.linspace(-car.ackermann.max_rack_m, car.ackermann.max_rack_m, 2401)
         delta = np.asarray(car.ackermann.bicycle_angle(rack, ch.track_width_m, ch.wheelbase_m))
-        self._bicycle = lambda r: float(np.interp(r, rack, delta))
+        self._rack_table, self._delta_table = rack, delta
 
     def _rates(self):
         c = self.config
@@ -66,47 +70,71 @@ class SensorSuite:
         }
 
     def sample(self, out: StepOutput) -> list[Measurement]:
-        """All measurements due within the period covered by ``out`` (leading axis = steps)."""
+        """All measurements due within the period covered by ``out`` (leading axis = steps).
+
+        Each sensor's samples of the period are drawn in one batch; the noise comes from the
+        one generator in the order sensor by sensor, sample by sample (as drawn one at a time).
+        """
         out = StepOutput(*(np.asarray(a) for a in out))
-        t, body = out.time_s, out.body
+        t = out.time_s
+        due = t[-1] + 1e-9
         result: list[Measurement] = []
         for kind, (enabled, rate) in self._rates().items():
             if not enabled:
                 continue
             period = 1.0 / rate
-            while self._next[kind] <= t[-1] + 1e-9:
-                ts = self._next[kind]
-                i = int(np.clip(np.searchsorted(t, ts - 1e-9), 0, len(t) - 1))
-                result.append(self._measure(kind, float(t[i]), i, body, out))
-                self._next[kind] = ts + period
+            times = []
+            ts = self._next[kind]
+            while ts <= due:
+                times.append(ts)
+                ts = ts + period
+            self._next[kind] = ts
+            if times:
+                i = np.minimum(np.searchsorted(t, np.asarray(times) - 1e-9), len(t) - 1)
+                result.extend(self._measure(kind, t[i].tolist(), i, out))
         result.sort(key=lambda m: m.arrival_s)
         return result
 
-    def _measure(self, kind: str, ts: float, i: int, body, out: StepOutput) -> Measurement:
-        c, rng = self.config, self.rng
+    def _measure(self, kind: str, stamps: list, i: np.ndarray, out: StepOutput):
+        """The measurements of ``kind`` at steps ``i`` (stamps ``stamps``), noise drawn in one
+        call per sensor."""
+        c, rng, k = self.config, self.rng, len(stamps)
         if kind == "slam":
             s = c.slam
-            x, y, psi, vx, vy, r = body[i]
-            pos = np.array([x, y]) + rng.normal(0.0, s.position_noise_m, 2)
-            yaw = psi + rng.normal(0.0, math.radians(s.yaw_noise_deg))
-            vel = np.array([vx, vy, r]) + rng.normal(0.0, s.velocity_noise_mps, 3) * [1, 1, 0.1]
-            return Measurement("slam", ts, ts + s.latency_s, (*pos, yaw, *vel))
+            z = rng.standard_normal((k, 6))  # per sample: position (2), yaw, velocity (3)
+            body = out.body[i]
+            pos = body[:, 0:2] + s.position_noise_m * z[:, 0:2]
+            yaw = body[:, 2] + math.radians(s.yaw_noise_deg) * z[:, 2]
+            vel = body[:, 3:6] + (s.velocity_noise_mps * z[:, 3:6]) * _SLAM_VELOCITY_NOISE
+            vals = np.column_stack([pos, yaw, vel])
+            return [
+                Measurement("slam", ts, ts + s.latency_s, tuple(v))
+                for ts, v in zip(stamps, vals, strict=True)
+            ]
         if kind == "imu":
             s = c.imu
-            r = body[i, 5]
-            ax, ay = out.accel[i]
-            noise = rng.normal(0.0, 1.0, 3) * [
+            noise = rng.standard_normal((k, 3)) * [
                 s.yaw_rate_noise_radps,
                 s.accel_noise_mps2,
                 s.accel_noise_mps2,
             ]
-            vals = np.array([r, ax, ay]) + self.imu_bias + noise
-            return Measurement("imu", ts, ts, tuple(vals))
+            vals = np.column_stack([out.body[i, 5], out.accel[i]]) + self.imu_bias + noise
+            return [
+                Measurement("imu", ts, ts, tuple(v)) for ts, v in zip(stamps, vals, strict=True)
+            ]
         if kind == "wheels":
-            omega = out.wheel_omega_radps[i] + rng.normal(0.0, c.wheel_speeds.noise_radps, 4)
-            return Measurement("wheels", ts, ts, tuple(omega))
-        rack = float(out.rack_m[i]) + rng.normal(0.0, c.rack.noise_m)
-        return Measurement("rack", ts, ts, (rack, self._bicycle(rack)))
+            omega = out.wheel_omega_radps[i] + c.wheel_speeds.noise_radps * rng.standard_normal(
+                (k, 4)
+            )
+            return [
+                Measurement("wheels", ts, ts, tuple(v)) for ts, v in zip(stamps, omega, strict=True)
+            ]
+        rack = out.rack_m[i] + c.rack.noise_m * rng.standard_normal(k)
+        delta = np.interp(rack, self._rack_table, self._delta_table)
+        return [
+            Measurement("rack", ts, ts, (r, d))
+            for ts, r, d in zip(stamps, rack.tolist(), delta.tolist(), strict=True)
+        ]
 
 
 class Estimator:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -37,6 +38,38 @@ position noise is averaged (:func:`~festgp.track.polyline.smoothing_splines`).""
 
 MIN_CONES_PER_SIDE = 3
 """Fewest distinct cones per side for a centre line from cones."""
+
+NARROW_WINDOW_M = 5.0
+"""Half-width (m) of arc length first searched about a projection's guess (then the caller's
+window, then the whole centre line, where the nearest point lies on the searched window's edge)."""
+
+
+NARROW_EDGE = 2
+"""Segments at each end of the narrow window whose nearest points count as on its edge: the
+polyline's distance has shallow local minima a segment apart on the inside of a curve."""
+
+
+class _Segments(NamedTuple):
+    """Centre-line segments by component: start points, vectors, squared lengths (floored), unit
+    vectors, start arc lengths and arc-length steps."""
+
+    ax: np.ndarray
+    ay: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    l2: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    s0: np.ndarray
+    ds: np.ndarray
+
+
+def _on_edge(from_first, to_last, t, edge: int) -> np.ndarray:
+    """Whether nearest points, ``from_first`` / ``to_last`` segments from a searched window's
+    ends at parameter ``t`` on their segment, lie on its edge (see ``Track._nearest_window``)."""
+    if edge == 0:
+        return ((from_first == 0) & (t <= 0.0)) | ((to_last == 0) & (t >= 1.0))
+    return (from_first < edge) | (to_last < edge)
 
 
 def _empty_cones() -> np.ndarray:
@@ -340,42 +373,116 @@ class Track:
     def _closing_psi(self) -> float:
         return float(self.psi[-1] + wrap_angle(self.psi[0] - self.psi[-1]))
 
-    # ----------------------------------------------------------------------------- queries
-    def _project_full(self, xy, s_guess=None, window_m: float | None = None):
-        """Nearest centre-line point: (s, e_lat, segment index, beyond-the-end flag) per point."""
-        q = np.asarray(xy, dtype=float).reshape(-1, 2)
+    @cached_property
+    def _seg(self) -> _Segments:
+        """The segments by component, with squared lengths, unit vectors and arc-length steps."""
         a, d, s0, s1 = self._segments
-        n_seg = len(a)
+        l2 = np.maximum(np.sum(d * d, axis=-1), 1e-12)
+        u = d / np.sqrt(l2)[:, None]
+        cols = (a[:, 0], a[:, 1], d[:, 0], d[:, 1], l2, u[:, 0], u[:, 1], s0, s1 - s0)
+        return _Segments(*(np.ascontiguousarray(c) for c in cols))
+
+    @cached_property
+    def _width_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(s, width_left, width_right) as :meth:`interpolate` reads them (closed: wrapped)."""
+        xp, wl, wr = self.s, self.width_left, self.width_right
+        if self.closed:
+            xp, wl, wr = np.append(xp, self.length), np.append(wl, wl[0]), np.append(wr, wr[0])
+        return xp, wl, wr
+
+    # ----------------------------------------------------------------------------- queries
+    def _nearest(self, q, cand):
+        """Nearest point of candidate segments to each point ``q`` (M, 2): (segment, t, foot,
+        position of the best candidate). ``cand`` is a slice (the same segments for every
+        point) or an (M, K) array of segment indices."""
+        g = self._seg
+        qx, qy = q[:, 0:1], q[:, 1:2]
+        ax, ay, dx, dy = g.ax[cand], g.ay[cand], g.dx[cand], g.dy[cand]
+        t = np.minimum(np.maximum(((qx - ax) * dx + (qy - ay) * dy) / g.l2[cand], 0.0), 1.0)
+        fx, fy = ax + t * dx, ay + t * dy
+        ex, ey = qx - fx, qy - fy
+        best = np.argmin(ex * ex + ey * ey, axis=1)
+        k = t.shape[1]
+        flat = np.arange(len(q)) * k + best
+        seg = best + cand.start if isinstance(cand, slice) else cand.reshape(-1)[flat]
+        foot = np.column_stack([fx.reshape(-1)[flat], fy.reshape(-1)[flat]])
+        return seg, t.reshape(-1)[flat], foot, best
+
+    def _nearest_global(self, q):
+        """(segment, t, foot): the segments beside the nearest centre-line samples (k-d tree)."""
+        k = min(4, self.n)
+        _, vid = self._tree.query(q, k=k)
+        vid = np.asarray(vid).reshape(len(q), k)
+        cand = np.concatenate([vid - 1, vid], axis=1)
+        n_seg = len(self._seg.ax)
+        cand = np.mod(cand, n_seg) if self.closed else np.clip(cand, 0, n_seg - 1)
+        return self._nearest(q, cand)[:3]
+
+    def _nearest_window(self, q, s_guess, window_m: float, edge: int = 0):
+        """(segment, t, foot, failed) within ``window_m`` of ``s_guess`` (scalar or (M,)).
+
+        ``failed`` marks the points whose nearest point lies on the window's edge where the
+        centre line goes on beyond it, so that the true nearest may lie outside: the window's
+        first or last vertex (``edge`` = 0), or any of its first or last ``edge`` segments.
+        """
+        n_seg = len(self._seg.ax)
+        half = max(2, int(np.ceil(window_m / self.spacing)))
+        if np.ndim(s_guess) == 0:
+            i0 = int(np.floor(self._wrap_s(s_guess) / self.spacing))
+            lo, hi = i0 - half, i0 + half + 1
+            if not self.closed:
+                lo, hi = max(lo, 0), min(hi, n_seg)
+            if 0 <= lo < hi <= n_seg:  # one run of segments for every point: a slice
+                seg, t, foot, _ = self._nearest(q, slice(lo, hi))
+                first = lo if self.closed or lo > 0 else -n_seg
+                last = hi - 1 if self.closed or hi < n_seg else 2 * n_seg
+                return seg, t, foot, _on_edge(seg - first, last - seg, t, edge)
+        sg = np.broadcast_to(np.asarray(s_guess, dtype=float), (len(q),))
+        i0 = np.floor(self._wrap_s(sg) / self.spacing).astype(int)
+        cand = i0[:, None] + np.arange(-half, half + 1)[None, :]
+        cand = np.mod(cand, n_seg) if self.closed else np.clip(cand, 0, n_seg - 1)
+        seg, t, foot, best = self._nearest(q, cand)
+        if self.closed:
+            return seg, t, foot, _on_edge(best, 2 * half - best, t, edge)
+        first = np.where(cand[:, 0] > 0, cand[:, 0], -n_seg)
+        last = np.where(cand[:, -1] < n_seg - 1, cand[:, -1], 2 * n_seg)
+        return seg, t, foot, _on_edge(seg - first, last - seg, t, edge)
+
+    def _project_full(self, xy, s_guess=None, window_m: float | None = None):
+        """Nearest centre-line point: (s, e_lat, segment index, beyond-the-end flag) per point.
+
+        With ``s_guess``: the segments within :data:`NARROW_WINDOW_M` of the guess; for the
+        points whose nearest point lies on that window's edge, those within ``window_m``; where
+        that fails too, the global search (not on a self-crossing track, whose laps only the
+        guess tells apart).
+        """
+        q = np.asarray(xy, dtype=float).reshape(-1, 2)
+        g = self._seg
+        n_seg = len(g.ax)
         if s_guess is None:
-            k = min(4, self.n)
-            _, vid = self._tree.query(q, k=k)
-            vid = np.asarray(vid).reshape(len(q), k)
-            cand = np.concatenate([vid - 1, vid], axis=1)
+            seg, tb, fb = self._nearest_global(q)
         else:
             window = 10.0 if window_m is None else float(window_m)
-            half = max(2, int(np.ceil(window / self.spacing)))
-            sg = np.broadcast_to(np.asarray(s_guess, dtype=float), (len(q),))
-            i0 = np.floor(self._wrap_s(sg) / self.spacing).astype(int)
-            cand = i0[:, None] + np.arange(-half, half + 1)[None, :]
-        cand = np.mod(cand, n_seg) if self.closed else np.clip(cand, 0, n_seg - 1)
-        aa, dd = a[cand], d[cand]
-        l2 = np.maximum(np.sum(dd * dd, axis=-1), 1e-12)
-        t = np.clip(np.sum((q[:, None, :] - aa) * dd, axis=-1) / l2, 0.0, 1.0)
-        foot = aa + t[..., None] * dd
-        dist2 = np.sum((q[:, None, :] - foot) ** 2, axis=-1)
-        best = np.argmin(dist2, axis=1)
-        rows = np.arange(len(q))
-        seg, tb, fb = cand[rows, best], t[rows, best], foot[rows, best]
-        s = s0[seg] + tb * (s1[seg] - s0[seg])
+            narrow = min(window, NARROW_WINDOW_M)
+            edge = NARROW_EDGE if window > narrow else 0
+            seg, tb, fb, failed = self._nearest_window(q, s_guess, narrow, edge)
+            if window > narrow and failed.any():
+                idx = np.nonzero(failed)[0]
+                sg = s_guess if np.ndim(s_guess) == 0 else np.broadcast_to(s_guess, len(q))[idx]
+                seg[idx], tb[idx], fb[idx], failed[idx] = self._nearest_window(q[idx], sg, window)
+            if failed.any() and not self.self_crossing:
+                idx = np.nonzero(failed)[0]
+                seg[idx], tb[idx], fb[idx] = self._nearest_global(q[idx])
+        s = g.s0[seg] + tb * g.ds[seg]
         if self.closed:
             s = np.mod(s, self.length)
-        direction = d[seg] / np.sqrt(l2[rows, best])[:, None]
-        r = q - fb
-        e_lat = direction[:, 0] * r[:, 1] - direction[:, 1] * r[:, 0]
-        along = np.sum(direction * r, axis=1)
+        ux, uy = g.ux[seg], g.uy[seg]
+        rx, ry = q[:, 0] - fb[:, 0], q[:, 1] - fb[:, 1]
+        e_lat = ux * ry - uy * rx
         beyond = np.zeros(len(q), dtype=bool)
         if not self.closed:
             tol = 1e-9
+            along = ux * rx + uy * ry
             beyond = ((seg == 0) & (tb <= 0.0) & (along < -tol)) | (
                 (seg == n_seg - 1) & (tb >= 1.0) & (along > tol)
             )
@@ -460,10 +567,17 @@ class Track:
 
     def inside(self, xy, margin: float = 0.0, s_guess=None):
         """Whether point(s) lie within the boundaries shrunk by ``margin``; past an open end: no."""
-        s, e, _, beyond = self._project_full(xy, s_guess)
-        smp = self.interpolate(s)
-        ok = (e >= -smp.width_right + margin) & (e <= smp.width_left - margin) & ~beyond
+        ok = self.project_inside(xy, s_guess, margin=margin)[3]
         return bool(ok[0]) if np.ndim(xy) == 1 else ok
+
+    def project_inside(self, xy, s_guess=None, window_m: float | None = None, margin: float = 0.0):
+        """:meth:`project` and :meth:`inside` of points ``xy`` (M, 2) in one search: arc length,
+        lateral error, segment index and whether each point lies within the boundaries."""
+        s, e, seg, beyond = self._project_full(xy, s_guess, window_m)
+        xp, wl, wr = self._width_table
+        sw = self._wrap_s(s)
+        ok = (e >= -np.interp(sw, xp, wr) + margin) & (e <= np.interp(sw, xp, wl) - margin)
+        return s, e, seg, ok & ~beyond
 
     # ----------------------------------------------------------------------------- checks
     def validate(self, source: str | Path | None = None) -> None:
