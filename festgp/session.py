@@ -20,7 +20,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from festgp.control.speed import qss_reference
 from festgp.errors import LogFileError
-from festgp.factory import make_controller, make_plant
+from festgp.factory import make_controller, make_plant, plant_grip
 from festgp.logs import BagRecorder
 from festgp.outputs import check_output, deferred_signals, describe, output_dir
 from festgp.physics.params import load_car
@@ -63,10 +63,14 @@ def simulate(
     track = load_track(track_name)
     plant = make_plant(plant_file, track)
     config = plant.config
+    plant_name = getattr(config, "source", "") or getattr(config, "model", "")
+    if not plant_name and isinstance(plant_file, str | Path):
+        plant_name = str(plant_file)
     params = plant.car.params if controller_car is None else load_car(controller_car).params
     with deferred_signals():
         controller = make_controller(controller_name, params, **(controller_options or {}))
-    qss = qss_reference(track, plant.car.params)
+    qss_params, stated = plant_grip(plant)  # the plant's own grip where it states it
+    qss = qss_reference(track, qss_params)
     meta = {
         "track": track_name,
         "controller": controller_name,
@@ -74,8 +78,8 @@ def simulate(
         "laps": laps,
         "seed": seed,
         "controller_car": str(controller_car) if controller_car else None,
-        "plant_file": config.source,
-        "plant_config": json.loads(json.dumps(dataclasses.asdict(config), default=str)),
+        "plant_file": plant_name,
+        "plant_config": _plain(config),
     }
     with output_dir(out, known=OUTPUTS) as work:
         recorder = None
@@ -116,7 +120,7 @@ def simulate(
                             "controller": controller_name,
                             "laps_requested": laps,
                             "seed": seed,
-                            "plant_file": config.source,
+                            "plant_file": plant_name,
                         },
                         work,
                     )
@@ -125,7 +129,10 @@ def simulate(
         result.summary["wall_time_s"] = wall
         result.summary["real_time_factor"] = result.summary["sim_time_s"] / wall
         result.summary["track"] = track.name
-        result.summary["plant_file"] = config.source
+        result.summary["plant_file"] = plant_name
+        if stated:  # the plant's own QSS lap; the car file's beside it
+            result.summary["qss_source"] = "plant"
+            result.summary["qss_lap_time_car_file_s"] = qss_reference(track, plant.car.params)
         write_summary(result.summary, work)
         # The path the controller followed (the MPC's racing line; an adapter wraps the MPC).
         inner = getattr(controller, "controller", controller)
@@ -135,3 +142,13 @@ def simulate(
         if grip is not None:  # its bins are along the controller's path
             plot_grip_map(track if line is None else line, grip, work / "grip_map.png")
     return result
+
+
+def _plain(config) -> dict:
+    """A plant config as JSON-able data (a plant from outside festgp: its ``sensors`` only, when
+    its config is no dataclass)."""
+    if dataclasses.is_dataclass(config):
+        data = dataclasses.asdict(config)
+    else:
+        data = {"sensors": dataclasses.asdict(config.sensors)}
+    return json.loads(json.dumps(data, default=str))

@@ -43,7 +43,7 @@ def test_rules_choose_what_the_caution_scales():
 
     old = controller_options("mpc", 0.8, None)
     assert old["reference"]["speed_caution"] == 0.8 and old["reference"]["path"] == "centre"
-    assert old["calibration"] == {"mode": "off"} and "gp" not in old
+    assert old["calibration"] == {"mode": "off", "gp_mode": "off"} and "gp" not in old
     new = controller_options("gp-mpc", 0.7, "gp.npz", rules="default")
     assert new == {"reference": {"grip_caution": 0.7}, "gp": "gp.npz"}
     cfg = load_mpc_config("default").replace(reference=new["reference"])

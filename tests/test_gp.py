@@ -373,8 +373,11 @@ def test_features_from_state_layout():
     f = FeatureSet(names=("vx", "vy", "r", "delta", "a", "ddelta")).from_state(x, u, NUMPY)
     assert f.tolist() == [[13.0, 14.0, 15.0, 16.0, 20.0, 21.0]]
     assert DEFAULT_FEATURES.output_state_indices == (4, 5)
+    assert FeatureSet(outputs=("dvx", "dvy", "dr")).output_state_indices == (3, 4, 5)
     with pytest.raises(GPError, match="unknown GP features"):
         FeatureSet(names=("vx", "speed"))
+    with pytest.raises(GPError, match=r"unknown GP outputs \['dpsi'\]"):
+        FeatureSet(outputs=("dvx", "dpsi"))
 
 
 def _linear_model(x, u, params, ops):
@@ -394,12 +397,13 @@ def _linear_model(x, u, params, ops):
 
 
 def test_residual_targets_recover_a_missing_acceleration():
-    """The log comes from the model plus constant accelerations (0.7 m/s^2 on vy', -0.4 rad/s^2
-    on r'); the targets recover them; a time gap and a NaN row are dropped and counted."""
+    """The log comes from the model plus constant accelerations (-0.3 m/s^2 on vx', 0.7 m/s^2 on
+    vy', -0.4 rad/s^2 on r'); the targets recover those their outputs name; a time gap and a NaN
+    row are dropped and counted."""
     from festgp.physics.integrators import rk4_step
     from festgp.physics.ops import NUMPY
 
-    extra = np.array([0.0, 0.0, 0.0, 0.0, 0.7, -0.4, 0.0])
+    extra = np.array([0.0, 0.0, 0.0, -0.3, 0.7, -0.4, 0.0])
 
     def truth(x, u, params, ops):
         return _linear_model(x, u, params, ops) + extra
@@ -417,6 +421,9 @@ def test_residual_targets_recover_a_missing_acceleration():
     assert dropped == 3  # the gap, and both pairs touching row 45
     assert feats.shape == (n - 1 - 3, 5) and y.shape == (n - 1 - 3, 2)
     assert np.allclose(y, [0.7, -0.4], atol=0.02)
+    with_vx = FeatureSet(outputs=("dvx", "dvy", "dr"))
+    _, y, _ = residual_targets(t, x, u, None, feature_set=with_vx, model=_linear_model)
+    assert np.allclose(y, [-0.3, 0.7, -0.4], atol=0.02)
 
 
 def test_inducing_initialisation():

@@ -205,3 +205,45 @@ def test_a_plant_with_other_numbers_reuses_the_compiled_step(car):
     assert sizes[1] == sizes[0]  # no new compilation for other numbers
     assert sizes[2] == sizes[1] + 1  # a static switch is a new configuration
     assert float(jnp.max(jnp.abs(outs[0].body - outs[1].body))) > 1e-4  # the numbers count
+
+
+def test_a_plant_on_a_low_grip_road_states_its_own_qss_grip():
+    """road_friction_scale: the plant's QSS parameters carry the road's grip (its lap is slower
+    by about 1/sqrt(scale) where it corners), the nominal plant states none."""
+    from festgp.control.speed import qss_reference
+    from festgp.factory import make_plant, plant_grip
+    from festgp.sim.config import load_plant_config
+    from festgp.track import load_track
+
+    track = load_track("festgp-trackdrive")
+    nominal = make_plant("fest18_real", track)
+    assert nominal.qss_params is None
+    assert plant_grip(nominal) == (nominal.car.params, False)
+    cfg = load_plant_config("fest18_real")
+    low = make_plant(
+        dataclasses.replace(cfg, effects=dataclasses.replace(cfg.effects, road_friction_scale=0.7)),
+        track,
+    )
+    grip, stated = plant_grip(low)
+    assert stated
+    fz = 700.0
+    mu = lambda p: float(p.tyre_front.peak_factor(fz))  # noqa: E731
+    assert mu(grip) == pytest.approx(0.7 * mu(nominal.car.params), rel=1e-9)
+    t_nom = qss_reference(track, nominal.car.params)
+    t_low = qss_reference(track, grip)
+    assert t_nom < t_low < t_nom / np.sqrt(0.7) * 1.02
+
+
+def test_the_host_rack_target_is_the_jitted_steering_map():
+    """DoubleTrackPlant.rack_target (numpy, for the bag) equals rack_target (JAX, inside the
+    plant's step) over the steering range and beyond it (clamped)."""
+    import jax
+
+    from festgp.factory import make_plant
+    from festgp.sim.plant import rack_target
+
+    plant = make_plant("fest18_real")
+    for d in np.linspace(-0.6, 0.6, 121):
+        host = plant.rack_target(float(d))
+        dev = float(jax.jit(rack_target)(plant.system, d))
+        assert host == pytest.approx(dev, rel=1e-12, abs=1e-15)

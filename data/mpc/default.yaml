@@ -103,4 +103,6 @@ uncertainty: {enabled: true, track_sigmas: 1.0, lateral_sigmas: 1.0, friction_si
 # from also holds the plant's torque vectoring and load transfer (it read 1.05 for a true 0.95).
 # The prior (gain, offset_deg unset) is the model's own steering map: 1 and 0 on the nominal car,
 # a fitted car's gain and offset otherwise (a prior of 1 undid a fitted gain of 0.94).
-calibration: {mode: online, estimate_gain: false}
+# gp_mode: the GP controllers' mode (online: the offset a change of the rack since the training
+# laps adds; "off": the GP alone; see festgp/mpc/config.py Calibration).
+calibration: {mode: online, gp_mode: online, estimate_gain: false}

@@ -38,9 +38,9 @@ def controller_options(
     has it) of the centre line, with the centre-line target-speed rules (circle, no speed limit
     row, the car's top speed) and no steering calibration layer.
     ``rules="default"``: the MPC's default rules (``data/mpc/default.yaml``: racing line, g-g
-    ellipse, speed limit row, 24 m/s) with the caution as the grip caution; the physics MPC then
-    estimates the steering offset online, a GP controller does not (the GP learns that error
-    with the rest of the residual: :class:`festgp.mpc.controller.MPCController`).
+    ellipse, speed limit row, 24 m/s) with the caution as the grip caution; the MPC then
+    estimates the steering offset online, a GP controller as ``calibration.gp_mode`` says
+    (:class:`festgp.mpc.config.Calibration`).
     ``margin_m`` (``"default"`` rules only): the racing line ``margin_m`` inside a corner's inner
     cones and ``margin_m + OUTSIDE_EXTRA_M`` from its outer ones, and the track constraint's
     margin ``margin_m``; None: the MPC config's."""
@@ -64,7 +64,7 @@ def controller_options(
         opts = {
             "reference": ref,
             "constraints": {"speed_over_target_mps": 0.0, "speed_max_mps": 0.0},
-            "calibration": {"mode": "off"},
+            "calibration": {"mode": "off", "gp_mode": "off"},
         }
     if controller != "mpc":
         opts["gp"] = gp

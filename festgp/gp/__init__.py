@@ -1,8 +1,8 @@
 """Sparse Gaussian-process residual model of the dynamic bicycle.
 
 Independent sparse GPs (SGPR, Titsias 2009; or FITC, Snelson & Ghahramani 2006) with ARD
-squared-exponential kernels learn the residual of d(v_y)/dt and d(r)/dt from features such as
-(v_x, v_y, r, delta, a). Modules:
+squared-exponential kernels learn the residual of d(v_y)/dt and d(r)/dt (and of d(v_x)/dt with the
+``dvx`` output) from features such as (v_x, v_y, r, delta, a). Modules:
 
 ==============  ===========================================================================
 ``kernel``      ARD SE kernel (log hyperparameters), kernel vector for any ``ops``, safe Cholesky

@@ -21,8 +21,11 @@ Per log (:class:`festgp.logs.arrays.LogArrays`):
   ages), one row every ``step_s``;
 * pair k -> k+1 of consecutive rows: state x_k = (0, 0, 0, v_x, v_y, r, delta) with the measured
   steering angle (before the calibration that the fitted parameters apply), input
-  u_k = (a_k, (delta_{k+1} - delta_k) / dt_k), target the model's one-step error on v_y and r
-  divided by dt_k, against the *fitted* parameters, so the GP learns what the fit could not;
+  u_k = (a_k, (delta_{k+1} - delta_k) / dt_k), target the model's one-step error on the outputs
+  (v_y and r; v_x too with ``dvx``) divided by dt_k, against the *fitted* parameters, so the GP
+  learns what the fit could not. The fitted steering map (gain, offset) is applied by that
+  physics, so the pairs are corrected by the same calibration the MPC's online estimator starts
+  from (:class:`festgp.mpc.config.Calibration`, ``gp_mode``);
 * dropped and counted: pairs with an invalid row or a non-finite value (``invalid``), across a
   lap change (``lap_change``), a step longer than 1.5 x the median (``gap``), or slower than
   ``min_speed_mps`` (``slow``: the kinematic blend carries no slip or inertia information).
@@ -41,6 +44,7 @@ from festgp.gp.errors import GPError
 from festgp.gp.features import DEFAULT_FEATURES, FeatureSet, one_step_residuals
 from festgp.gp.train import Progress, TrainConfig, TrainResult, train_gp
 from festgp.logs.arrays import LogArrays, Reference, read_logs
+from festgp.logs.logmap import LogMap
 from festgp.physics.params import DEFAULT_CAR_FILE, Car, VehicleParams, load_car
 
 
@@ -63,14 +67,16 @@ class TrainingPairs:
 class TrainingData:
     """How GP training pairs are formed from run bags: the velocity ``reference`` and grid
     ``rate_hz`` (Hz) the bags are read at (:func:`festgp.logs.arrays.read_logs`), the pair step
-    ``step_s`` (s) and lowest speed ``min_speed_mps`` (m/s) of :func:`pairs_from_logs` and the
-    GP's input ``features`` (names of :class:`~festgp.gp.features.FeatureSet`)."""
+    ``step_s`` (s) and lowest speed ``min_speed_mps`` (m/s) of :func:`pairs_from_logs`, the
+    GP's input ``features`` and its ``outputs`` (names of
+    :class:`~festgp.gp.features.FeatureSet`; ``dvx`` adds the v_x residual)."""
 
     reference: Reference
     rate_hz: float
     step_s: float
     features: tuple[str, ...]
     min_speed_mps: float = 4.0
+    outputs: tuple[str, ...] = DEFAULT_FEATURES.outputs
 
 
 TRAINING_PRESETS = {
@@ -163,6 +169,7 @@ def train_from_logs(
     *,
     progress: Progress | None = None,
     provenance: dict | None = None,
+    logmap: LogMap | None = None,
 ) -> tuple[TrainResult, LogTrainingReport]:
     """Train the residual GP on logged runs against the physics of ``car``.
 
@@ -172,17 +179,20 @@ def train_from_logs(
     the :class:`VehicleParams` themselves. The pairs are :func:`pairs_from_logs` with
     ``data.step_s``, ``data.min_speed_mps`` and ``data.features``; the GP is
     :func:`~festgp.gp.train.train_gp` with ``config``. The GP file's provenance records the logs,
-    the physics file, the reference, the grid rate and the pair step (plus ``provenance``).
+    the physics file, the reference, the grid rate and the pair step (plus ``provenance``);
+    ``logmap``: where the channels are in bags festgp did not write (:mod:`festgp.logs.logmap`).
 
     Raises:
         GPError: unknown features, or no usable training pairs.
         LogFileError: a bag that cannot be read or lacks a topic the reference needs.
     """
-    features = FeatureSet(names=tuple(data.features))
+    features = FeatureSet(names=tuple(data.features), outputs=tuple(data.outputs))
     params, physics = _physics(car)
     t0 = time.perf_counter()
     bags = [b for b in logs if not isinstance(b, LogArrays)]
-    read = iter(read_logs(bags, data.rate_hz, reference=data.reference) if bags else ())
+    read = iter(
+        read_logs(bags, data.rate_hz, reference=data.reference, logmap=logmap) if bags else ()
+    )
     arrays = [b if isinstance(b, LogArrays) else next(read) for b in logs]
     pairs = pairs_from_logs(
         arrays, params, features, step_s=data.step_s, min_speed_mps=data.min_speed_mps
@@ -192,6 +202,8 @@ def train_from_logs(
     if physics is not None:
         meta["physics"] = physics
     meta.update(reference=data.reference, rate_hz=data.rate_hz, step_s=data.step_s)
+    if logmap is not None:
+        meta["log_map"] = logmap.source
     result = train_gp(
         pairs.x,
         pairs.y,

@@ -6,13 +6,14 @@ commanded bicycle steering angle, a state, before the steering calibration) are 
 (m/s^2) and ``ddelta`` (rad/s) are inputs.
 
 Targets (:func:`residual_targets`) follow Kabzan et al. (RA-L 2019): the one-step prediction error
-of the physics model, divided by the step, on the lateral-velocity and yaw-rate components,
+of the physics model, divided by the step, on the components the outputs name (``dvy``, ``dr``
+by default; ``dvx`` adds the longitudinal velocity, e.g. traction the model does not have),
 
-    y_k = [x_{k+1} - Phi_{dt_k}(x_k, u_k)]_{v_y, r} / dt_k        (m/s^2, rad/s^2)
+    y_k = [x_{k+1} - Phi_{dt_k}(x_k, u_k)]_outputs / dt_k        (m/s^2, rad/s^2)
 
 where Phi is the RK4 flow of the (fitted) physics model over the logged step dt_k with u_k held.
-It is the mean residual of d(v_y)/dt and d(r)/dt over the step, so that the GP-corrected model is
-x' = f(x, u) + B d(x, u) with B selecting v_y' and r'.
+It is the mean residual of those derivatives over the step, so that the GP-corrected model is
+x' = f(x, u) + B d(x, u) with B selecting the rows of :attr:`FeatureSet.output_state_indices`.
 """
 
 from __future__ import annotations
@@ -42,8 +43,8 @@ SOURCES = {
 """Feature name -> (``"x"`` state or ``"u"`` input, index)."""
 
 UNITS = {"vx": "m/s", "vy": "m/s", "r": "rad/s", "delta": "rad", "a": "m/s^2", "ddelta": "rad/s"}
-OUTPUT_UNITS = {"dvy": "m/s^2", "dr": "rad/s^2"}
-OUTPUT_STATE_INDEX = {"dvy": IVY, "dr": IR}
+OUTPUT_UNITS = {"dvx": "m/s^2", "dvy": "m/s^2", "dr": "rad/s^2"}
+OUTPUT_STATE_INDEX = {"dvx": IVX, "dvy": IVY, "dr": IR}
 """Output name -> index of the state whose derivative it corrects."""
 
 
@@ -78,7 +79,8 @@ class FeatureSet:
 
     @property
     def output_state_indices(self) -> tuple[int, ...]:
-        """Dynamic-model state indices whose derivatives the outputs correct (v_y: 4, r: 5)."""
+        """Dynamic-model state indices whose derivatives the outputs correct, in output order
+        (v_x: 3, v_y: 4, r: 5)."""
         return tuple(OUTPUT_STATE_INDEX[o] for o in self.outputs)
 
     def describe(self) -> str:

@@ -138,7 +138,8 @@ def predict_one(pred: Predictor, f, include_noise: bool = False, ops: Ops = JAX)
 
 def residual_from_state(pred: Predictor, x, u, include_noise: bool = False, ops: Ops = JAX):
     """GP mean (P,) and variance (P,) at one dynamic-model state ``x`` (7,) and input ``u`` (2,):
-    the correction of d(v_y)/dt (m/s^2) and d(r)/dt (rad/s^2) for the MPC model."""
+    the correction of the derivatives its outputs name (d(v_y)/dt m/s^2, d(r)/dt rad/s^2 and, with
+    ``dvx``, d(v_x)/dt m/s^2; rows ``pred.features.output_state_indices``) for the MPC model."""
     return predict_one(pred, pred.features.from_state(x, u, ops), include_noise, ops)
 
 

@@ -210,9 +210,10 @@ class OnlineAdapter:
         x[0, 3] = 10.0
         self._residuals(x, np.zeros((1, 2)), x.copy(), np.array([0.1]))
         f = self.initial_gp.features.from_state(x, np.zeros((1, 2)))
+        y = np.zeros((1, self.initial_gp.n_outputs))  # one target per GP output
         if self.grip is not None:
-            self._grip_innovations(np.asarray(f), np.zeros((1, 2)))
-        observe(self.dictionary, self.initial_gp, np.asarray(f), np.zeros((1, 2)))
+            self._grip_innovations(np.asarray(f), y)
+        observe(self.dictionary, self.initial_gp, np.asarray(f), y)
         if self.dictionary.size:
             update(self.dictionary, self.initial_gp)
 

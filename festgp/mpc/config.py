@@ -236,9 +236,16 @@ class Calibration:
     from that prior with standard deviations ``prior_*_std``; applied after ``min_samples``).
     ``gain``/``offset_deg`` unset (None): the model's own steering map (a fitted vehicle's
     gain and offset; 1 and 0 on the nominal car), so the layer never undoes a fit.
+    ``gp_mode``: the mode a controller with a GP uses instead of ``mode``. The GP's residual is
+    taken on the angles sent, against the physics it corrects (:mod:`festgp.gp.data`). With that
+    physics fitted to the same logs, the estimator starts from the steering map the pairs were
+    corrected with, so ``online`` corrects only a change since the training laps (a rack knocked
+    out of true); against a car whose map lacks the rack's error the GP holds part of it and
+    ``online`` may count that part twice; ``off``: the GP alone.
     """
 
     mode: CalibrationMode = "online"
+    gp_mode: CalibrationMode = "online"
     gain: float | None = None
     offset_deg: float | None = None
     estimate_gain: bool = False

@@ -4,7 +4,8 @@ The state covariance is propagated on the previous solution (the linearisation p
 Hewing, Kabzan and Zeilinger, "Cautious model predictive control using Gaussian process
 regression", IEEE TCST 2020, eqs. 11-12, with the mean-equivalent linearisation:
     Sigma_{k+1} = A_k Sigma_k A_k^T + B_d diag(dt^2 var_gp(x_k, u_k)) B_d^T,   Sigma_0 = 0,
-A_k the Jacobian of the (physics + GP mean) RK4 step, B_d selecting v_y and r. The GP's variance
+A_k the Jacobian of the (physics + GP mean) RK4 step, B_d selecting the GP's rows (v_y and r,
+and v_x for a GP with a ``dvx`` output: :func:`festgp.mpc.learned.gp_rows`). The GP's variance
 is that of the derivative correction; over one stage it adds dt^2 var to the state.
 
 From Sigma_k: std(e_c) (the normal of the path at the plan's heading), std(v_y), std(r). The
@@ -22,20 +23,30 @@ import jax.numpy as jnp
 import numpy as np
 
 from festgp.gp.predictor import residual_from_state
+from festgp.memo import BoundedCache
 from festgp.mpc.config import Uncertainty
-from festgp.mpc.learned import GP_ROWS, LearnedParams, vehicle_of
+from festgp.mpc.learned import LearnedParams, gp_rows, vehicle_of
 from festgp.mpc.problem import IPSI, IR, IVY, NV, OCP, PFRIC, PLATRED, PMARGIN
 
 G_MPS2 = 9.81
 
 
+_PROPAGATORS = BoundedCache(maxsize=8)
+
+
 def make_propagator(ocp: OCP):
     """Jitted ``(z_bar (N+1, 8), w_bar (N, 7), LearnedParams) -> (std_ec, std_vy, std_r)``, each
-    (N,) for stages 1..N."""
+    (N,) for stages 1..N; one per model and discretisation (the parameters are arguments)."""
+    hz = ocp.config.horizon
+    key = (ocp.config.model, hz.steps, hz.dt_s, hz.substeps)
+    return _PROPAGATORS.get(key, lambda: _propagator(ocp))
+
+
+def _propagator(ocp: OCP):
     dt = ocp.dt
-    rows = jnp.array(GP_ROWS)
 
     def run(zbar, wbar, params: LearnedParams):
+        rows = jnp.array(gp_rows(params.gp))  # static: the GP's outputs
         xs, us = zbar[:-1, :NV], wbar[:, :2]
         jac = jax.vmap(jax.jacfwd(ocp.step_vehicle), in_axes=(0, 0, None))(xs, us, params)
         var = jax.vmap(lambda x, u: residual_from_state(params.gp, x, u)[1])(xs, us)

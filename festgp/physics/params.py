@@ -144,6 +144,9 @@ class Car:
     localization_rate_hz: float
     source: Path
     provenance: dict[str, str]
+    identification: dict = dataclasses.field(default_factory=dict)
+    """The file's ``identification:`` section (:func:`festgp.sysid.identification`): name ->
+    ``{value, sigma, unit, identified, reason, source}``, SI units; {} without one."""
 
     @property
     def name(self) -> str:
@@ -202,6 +205,16 @@ _SCHEMA: dict[str, dict[str, str]] = {
         "longitudinal_load_transfer": "bool",
     },
 }
+
+IDENTIFICATION_UNITS: dict[str, str] = {
+    "friction_scale": "-",
+    "friction_ellipse_ratio": "-",
+    "steering_dead_time": "s",
+    "steering_time_constant": "s",
+    "drivetrain_dead_time": "s",
+    "drivetrain_time_constant": "s",
+}
+"""What an ``identification:`` section may hold (written by ``festgp fit``), with SI units."""
 
 _TIR_SCHEMA = {"file": "file", "lmuy": "-"}
 """A tyre section ``model: tir``: a ``.tir`` property file (MF 5.2), its LMUY optionally set."""
@@ -349,7 +362,7 @@ def load_car(path: str | Path = DEFAULT_CAR_FILE) -> Car:
         raise ParameterFileError(path, f"not valid YAML ({exc})") from None
     if not isinstance(doc, dict):
         raise ParameterFileError(path, "expected a mapping at the top level")
-    known = {"name", "tyre_front", "tyre_rear", *_SCHEMA}
+    known = {"name", "tyre_front", "tyre_rear", "identification", *_SCHEMA}
     unknown = sorted(set(doc) - known, key=str)
     if unknown:
         raise ParameterFileError(path, f"unknown section; expected {sorted(known)}", unknown[0])
@@ -461,4 +474,39 @@ def load_car(path: str | Path = DEFAULT_CAR_FILE) -> Car:
         localization_rate_hz=lo["rate"],
         source=path,
         provenance=r.provenance,
+        identification=_identification(r, doc.get("identification", {})),
     )
+
+
+def _identification(r: _Reader, raw) -> dict:
+    """The ``identification:`` section: name -> {value, sigma (>= 0), unit (SI),
+    identified (bool), reason (str, optional), source}."""
+    if not isinstance(raw, dict):
+        raise r.fail("identification", "expected a mapping of identified parameters")
+    out = {}
+    for name, entry in raw.items():
+        where = f"identification.{name}"
+        if name not in IDENTIFICATION_UNITS:
+            raise r.fail(where, f"unknown parameter; expected one of {list(IDENTIFICATION_UNITS)}")
+        keys = {"value", "sigma", "unit", "identified", "source"}
+        if not isinstance(entry, dict) or not keys <= set(entry) <= keys | {"reason"}:
+            raise r.fail(where, f"expected {{{', '.join(sorted(keys))}[, reason]}}, got {entry!r}")
+        for part in ("value", "sigma"):
+            v = entry[part]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise r.fail(f"{where}.{part}", f"expected a finite number, got {v!r}")
+        if entry["sigma"] < 0:
+            raise r.fail(f"{where}.sigma", f"must be >= 0, got {entry['sigma']!r}")
+        if entry["unit"] != IDENTIFICATION_UNITS[name]:
+            raise r.fail(f"{where}.unit", f"expected '{IDENTIFICATION_UNITS[name]}'")
+        if not isinstance(entry["identified"], bool):
+            raise r.fail(f"{where}.identified", f"expected true/false, got {entry['identified']!r}")
+        r.provenance[where] = str(entry["source"])
+        out[name] = {
+            "value": float(entry["value"]),
+            "sigma": float(entry["sigma"]),
+            "unit": entry["unit"],
+            "identified": entry["identified"],
+            "reason": str(entry.get("reason", "")),
+        }
+    return out

@@ -9,6 +9,7 @@ them. A missing section takes its defaults; an unknown key or a wrong type is on
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -87,6 +88,7 @@ class Effects:
     steering_actuator: SteeringActuator = field(default_factory=SteeringActuator)
     steering_calibration: SteeringBias = field(default_factory=SteeringBias)
     friction_patches: tuple[FrictionPatch, ...] = ()
+    road_friction_scale: float = 1.0  # the whole road's grip x the tyre file's (patches on top)
 
 
 @dataclass(frozen=True)
@@ -133,9 +135,15 @@ class Sensors:
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """The whole plant: which car, the integration step, the effects and the sensors."""
+    """The whole plant: which car, the integration step, the effects and the sensors.
+
+    ``model``: ``module:factory`` of a plant from outside festgp (``docs/plants.md``); empty for
+    festgp's double-track plant. The sensors of such a plant read through ``car`` and follow
+    ``sensors``; it takes what else of this config it chooses (``effects`` are festgp's plant's).
+    """
 
     car: str = "../fest18/vehicle.yaml"  # relative to the plant file (or absolute)
+    model: str = ""
     dt_s: float = 0.001
     effects: Effects = field(default_factory=Effects)
     sensors: Sensors = field(default_factory=Sensors)
@@ -158,7 +166,13 @@ def load_plant_config(path: str | Path) -> PlantConfig:
     return load_config(PlantConfig, path, PLANTS_DIR, PlantConfigError, _validate)
 
 
+FACTORY_SPEC = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
+"""``module:factory``: a dotted module path and a (dotted) attribute in it."""
+
+
 def _validate(cfg: PlantConfig, path: Path) -> None:
+    if cfg.model and not FACTORY_SPEC.fullmatch(cfg.model):
+        raise PlantConfigError(path, f"expected 'module:factory', got {cfg.model!r}", "model")
     if not 0.0 < cfg.dt_s <= 0.01:
         raise PlantConfigError(path, "must lie in (0, 0.01] s", "dt_s")
     act = cfg.effects.steering_actuator
@@ -203,6 +217,7 @@ def _check_values(cfg: PlantConfig, path: Path) -> None:
         "sensors.rack.noise_m": sensors.rack.noise_m,
     }
     positive = {
+        "effects.road_friction_scale": fx.road_friction_scale,
         "effects.drivetrain.max_brake_decel_mps2": fx.drivetrain.max_brake_decel_mps2,
         "effects.torque_vectoring.speed_full_mps": fx.torque_vectoring.speed_full_mps,
         "effects.steering_calibration.gain": fx.steering_calibration.gain,

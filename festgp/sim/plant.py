@@ -222,7 +222,11 @@ def build_system(config: PlantConfig, car: Car, patches: PatchField | None = Non
     # Wheel-angle rate limit (rad/s) -> rack travel rate (m/s) at the table's centre slope.
     slope = float(jax.grad(lambda r: table.bicycle_angle(r, track, wb))(0.0))
     system = PlantSystem(
-        params=p,
+        params=dataclasses.replace(  # the whole road's grip (friction patches multiply on top)
+            p,
+            tyre_front=scaled_friction(p.tyre_front, fx.road_friction_scale),
+            tyre_rear=scaled_friction(p.tyre_rear, fx.road_friction_scale),
+        ),
         dt_s=config.dt_s,
         table_rack_m=rack,
         table_left_rad=left,
@@ -476,9 +480,6 @@ def advance(system: PlantSystem, state: PlantState, command, n_steps: int):
     )
 
 
-_rack_target = jax.jit(rack_target)
-
-
 # --- the stateful adapter ---------------------------------------------------------------------
 
 
@@ -495,6 +496,22 @@ class DoubleTrackPlant:
         self.patches = patches or NO_PATCHES
         self.system = build_system(config, self.car, self.patches)
         self.state: PlantState | None = None
+        self._inverse_nodes: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def qss_params(self) -> VehicleParams | None:
+        """The parameters of the grip the plant's road gives (the car's tyres scaled by
+        ``effects.road_friction_scale``) for its own QSS lap, when that differs from the car
+        file's; None otherwise (:func:`festgp.factory.plant_grip`)."""
+        scale = self.config.effects.road_friction_scale
+        if scale == 1.0:
+            return None
+        p = self.car.params
+        return dataclasses.replace(
+            p,
+            tyre_front=scaled_friction(p.tyre_front, scale),
+            tyre_rear=scaled_friction(p.tyre_rear, scale),
+        )
 
     @property
     def n_delay(self) -> int:
@@ -513,8 +530,15 @@ class DoubleTrackPlant:
         self.state = init(self.system, (x_m, y_m, yaw_rad), speed_mps, time_s)
 
     def rack_target(self, delta_cmd):
-        """Nominal steering map: commanded bicycle angle -> rack target (what the car does)."""
-        return float(_rack_target(self.system, delta_cmd))
+        """Nominal steering map: commanded bicycle angle -> rack target (what the car does);
+        :func:`rack_target` on the host (numpy's interpolation of the same nodes)."""
+        nodes = self._inverse_nodes
+        if nodes is None:
+            nodes = self._inverse_nodes = (
+                np.asarray(self.system.inverse_delta_rad),
+                np.asarray(self.system.inverse_rack_m),
+            )
+        return float(np.interp(delta_cmd, *nodes))
 
     def advance(self, a_cmd: float, delta_cmd: float, duration_s: float) -> StepOutput:
         if self.state is None:

@@ -18,11 +18,19 @@ evaluation is one jit-compiled function on fixed-size chunks of windows. The val
 phase stops after ``patience`` evaluations without improvement (early stopping), and the point
 kept is the latest one within ``val_tolerance`` of the best validation loss.
 
+Limits: :func:`identify_limits` (run by :func:`fit_logs` after the fit, on the fitted
+parameters) identifies the steering and drivetrain dead time and lag
+(:mod:`festgp.sysid.actuators`) and the road's friction scale and friction-ellipse ratio
+(:mod:`festgp.sysid.limits`), each with its uncertainty or "not identified" with the prior kept
+(:mod:`festgp.sysid.identification`); ``FitResult.identification`` holds them and the fitted YAML
+writes them in its ``identification:`` section.
+
 The fit time on synthetic laps is measured by ``bench/sysid_bench.py`` (``make bench``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import math
 import time
@@ -33,9 +41,16 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from festgp.logs.arrays import CHANNELS, LogArrays, Reference, SteeringSource, read_logs
+from festgp.logs.arrays import CHANNELS, LogArrays, Reference, SteeringSource, from_dataset
+from festgp.logs.dataset import load_dataset
+from festgp.logs.logmap import LogMap
 from festgp.physics.params import Car, VehicleParams, load_car
+from festgp.sysid.actuators import ActuatorOptions, identify_drivetrain, identify_steering
+from festgp.sysid.channels import LimitChannels
+from festgp.sysid.channels import from_dataset as limit_channels
 from festgp.sysid.data import SysidError, WindowSet, _dropped, make_windows, split_by_lap
+from festgp.sysid.identification import Identification
+from festgp.sysid.limits import GripOptions, identify_grip
 from festgp.sysid.loss import LBFGS, Objective, adam_update, lbfgs_step
 from festgp.sysid.params import (
     PARAMETERS,
@@ -54,12 +69,15 @@ __all__ = [
     "FitOptions",
     "FitResult",
     "FitSpec",
+    "Identification",
+    "LimitOptions",
     "LogArrays",
     "ParamRow",
     "SysidError",
     "WindowSet",
     "fit",
     "fit_logs",
+    "identify_limits",
     "make_windows",
     "split_by_lap",
 ]
@@ -141,6 +159,8 @@ class FitResult:
     elapsed_s: float
     base_yaml: Path | None = None
     date: str = field(default_factory=lambda: _dt.date.today().isoformat())
+    identification: Identification | None = None
+    """The identified limits (grip, delays; :func:`identify_limits`), None if not run."""
 
     def table(self) -> str:
         """The nominal -> fitted table and the losses as aligned text."""
@@ -160,6 +180,8 @@ class FitResult:
             f"{self.elapsed_s:.1f} s)",
             f"val RMSE over the window: {rmse}",
         ]
+        if self.identification is not None:
+            lines.append(self.identification.table())
         return "\n".join(lines)
 
     def write_yaml(self, path: str | Path, base: str | Path | None = None) -> Path:
@@ -352,16 +374,74 @@ def fit_logs(
     spec: FitSpec | None = None,
     options: FitOptions | None = None,
     progress: Callable[[int, float, float], None] | None = None,
+    logmap: LogMap | None = None,
+    limits: bool = False,
 ) -> FitResult:
-    """Read run bags (:func:`festgp.logs.arrays.read_logs` at ``rate_hz``), cut windows, fit.
+    """Read run bags (:func:`festgp.logs.load_dataset` and :func:`festgp.logs.arrays.
+    from_dataset` at ``rate_hz``), cut windows, fit; with ``limits``, then identify the grip and
+    the delays on the fitted parameters (:func:`identify_limits`, ``FitResult.identification``).
 
     The linear steering ramp between samples shrinks a sine of frequency omega by
     (omega dt)^2 / 12, so the grid should be several times faster than the steering content (the
     rack and IMU log at 100 Hz); ``track``/``lap_s`` give the lap index
-    (:func:`festgp.logs.arrays.dataset_laps`).
+    (:func:`festgp.logs.arrays.dataset_laps`); ``logmap``: where the channels are in logs
+    festgp did not write (:mod:`festgp.logs.logmap`).
     """
     car = load_car() if car is None else car if isinstance(car, Car) else load_car(car)
-    logs = read_logs(
-        bags, rate_hz, reference=reference, steering=steering, track=track, lap_s=lap_s
+    datasets = [load_dataset(b, rate_hz, logmap=logmap) for b in bags]
+    logs = [
+        from_dataset(ds, reference=reference, steering=steering, track=track, lap_s=lap_s)
+        for ds in datasets
+    ]
+    result = fit(make_windows(logs, horizon_s, stride_s), car, spec, options, progress)
+    if not limits:
+        return result
+    channels = [limit_channels(ds, lg) for ds, lg in zip(datasets, logs, strict=True)]
+    ident = identify_limits([c for c in channels if c is not None], result.params, car)
+    return dataclasses.replace(result, identification=ident)
+
+
+@dataclass(frozen=True)
+class LimitOptions:
+    """Priors and settings of :func:`identify_limits` (SI units). The steering dead time's prior
+    is the vehicle file's ``steering.dead_time``; the others have no entry there."""
+
+    steering_time_constant_s: float = 0.05
+    drivetrain_dead_time_s: float = 0.0
+    drivetrain_time_constant_s: float = 0.05
+    prior_sigma_s: float = 0.05
+    actuators: ActuatorOptions = field(default_factory=ActuatorOptions)
+    grip: GripOptions = field(default_factory=GripOptions)
+
+
+def identify_limits(
+    channels: Sequence[LimitChannels],
+    params: VehicleParams,
+    car: Car | None = None,
+    options: LimitOptions | None = None,
+) -> Identification:
+    """Drivetrain and steering delays (:mod:`festgp.sysid.actuators`), then the grip
+    (:mod:`festgp.sysid.limits`, through the drivetrain lag found) of ``params`` (the fitted
+    parameters: the grip fit takes their stiffnesses and steering map) from the logs' channels."""
+    o = options or LimitOptions()
+    car = load_car() if car is None else car
+    sig = o.prior_sigma_s
+    drive = identify_drivetrain(
+        channels,
+        params,
+        o.drivetrain_dead_time_s,
+        o.drivetrain_time_constant_s,
+        prior_sigma_s=sig,
+        options=o.actuators,
     )
-    return fit(make_windows(logs, horizon_s, stride_s), car, spec, options, progress)
+    steer = identify_steering(
+        channels,
+        params,
+        car.steering_dead_time_s,
+        o.steering_time_constant_s,
+        prior_sigma_s=sig,
+        options=o.actuators,
+    )
+    lag = (drive[0].value, drive[1].value) if drive[0].identified and drive[1].identified else None
+    grip = identify_grip(channels, params, o.grip, drivetrain=lag)
+    return Identification((*grip, *steer, *drive))

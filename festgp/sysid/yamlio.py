@@ -9,7 +9,9 @@ the list cannot be a section). File references (Ackermann table, ``.tir``) are r
 to the new file. A tyre given by a ``.tir`` file whose stiffness was fitted, or a tyre law other
 than the base file's, is written out as an explicit section. The written file is loaded back and
 must equal the fitted parameters (:class:`SysidError` otherwise: the base file is not the one the
-nominal parameters came from).
+nominal parameters came from). The identified limits, where the fit has them, are the
+``identification:`` section (:meth:`festgp.sysid.identification.Identification.section`); the
+tyre and steering entries stay as fitted (the friction scale is not folded into the tyres).
 """
 
 from __future__ import annotations
@@ -93,6 +95,11 @@ def write_fitted_yaml(result, path: str | Path, base: str | Path | None = None) 
             "source": f"{fit_src}; nominal {row.nominal / factor:.6g} {unit}: {old['source']}",
         }
 
+    ident = getattr(result, "identification", None)
+    if ident is not None:
+        doc["identification"] = ident.section(
+            f"identified by festgp sysid from {_logs_text(result.logs)} on {result.date}"
+        )
     lines = [
         f"# Vehicle parameters fitted by festgp sysid (festgp.sysid.fit) on {result.date}.",
         f"# Base file: {base}",
@@ -104,6 +111,11 @@ def write_fitted_yaml(result, path: str | Path, base: str | Path | None = None) 
         f"# Validation loss {result.val_loss_nominal:.5g} (nominal) -> {result.val_loss:.5g}.",
         "# Entries changed by the fit say 'fitted by festgp sysid' in their source.",
     ]
+    if ident is not None:
+        lines.append(
+            "# identification: the limits found in the logs (SI units, value +- sigma); "
+            "identified: false keeps the prior and its sigma, with the reason."
+        )
     body = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=4096)
     out.write_text("\n".join(lines) + "\n" + body)
     _check_round_trip(out, result.params, base)

@@ -1,0 +1,406 @@
+"""Learn the car's grip lap by lap, then race on it (progressive exploration).
+
+The learned car (:func:`learned_params`): the vehicle file's tyres scaled by the usable grip
+s_u = s - k sigma of the identified friction scale s +- sigma (:mod:`festgp.sysid.limits`,
+:func:`festgp.physics.tyre.scaled_friction`), so the MPC's target-speed profile (QSS) and its
+friction-ellipse constraints both come from the grip the logs show; a friction scale that is
+not identified keeps the prior (the file's tyres). ``k`` = :data:`K_SIGMA`.
+
+Grip used u: the fraction of the vehicle file's friction the MPC's target speed assumes,
+u = grip_caution x s_model (s_model: the controller car's friction scale, 1 until the grip is
+identified, then s_u). Exploration (:func:`explore`), after the AMZ procedure (Kabzan et al.,
+"Learning-based model predictive control for autonomous racing", RA-L 2019): from a safe start
+u_0 = ``start_grip`` it drives one lap at a time (a bag per lap), identifies the limits from
+all the laps so far (:func:`festgp.sysid.fit.identify_limits`) and sets
+
+    u_{k+1} = min(u_k + step, c s_u)      (grip identified)
+    u_{k+1} = u_k + step                  (not identified: the car stayed below the limit)
+
+with c = ``caution`` (:data:`LEARNED_GRIP_CAUTION`), never above c s_u once s is identified. It
+stops when |u_{k+1} - u_k| < ``tolerance`` with the grip identified (converged), when the lap
+budget is used, or on an incident (a cone, a track-limit violation, |v_y| above the MPC's
+lateral limit, an aborted run): then it backs off to (1 - ``backoff``) x the last clean lap's u
+(one step lower, to no less than half, when no lap was clean).
+:func:`race` drives the learned car at the exploration's final u.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from festgp.control.speed import qss_reference
+from festgp.factory import make_controller, make_plant, plant_grip
+from festgp.logs import BagRecorder
+from festgp.logs.arrays import from_dataset
+from festgp.logs.dataset import load_dataset
+from festgp.mpc.config import MPCConfig
+from festgp.outputs import check_output, output_dir
+from festgp.physics.params import VehicleParams
+from festgp.physics.tyre import scaled_friction
+from festgp.sim.runner import GT_EXTRAS, run_closed_loop, write_summary
+from festgp.sysid.channels import from_dataset as limit_channels
+from festgp.sysid.fit import identify_limits
+from festgp.sysid.identification import Estimate, Identification, mpc_overrides
+from festgp.track import load_track
+
+K_SIGMA = 2.0
+"""Standard deviations taken off the identified friction scale (one-sided 97.7 % bound for a
+normal error)."""
+
+LEARNED_GRIP_CAUTION = 0.9
+"""Safety factor on the usable grip s - k sigma for the learned car's target speed: the margin
+for tracking error and for the tyre law's shape, which the friction scale's sigma does not hold
+(the MPC default ``reference.grip_caution`` applies to an unverified vehicle file)."""
+
+
+def usable_grip(estimate: Estimate | None, k_sigma: float = K_SIGMA) -> float | None:
+    """s - k sigma of an identified friction scale (at least a tenth of s); None when it is not
+    identified (the prior stays)."""
+    if estimate is None or not estimate.identified:
+        return None
+    return max(estimate.value - k_sigma * estimate.sigma, 0.1 * estimate.value)
+
+
+def learned_params(
+    params: VehicleParams, identification: Identification | None, k_sigma: float = K_SIGMA
+) -> tuple[VehicleParams, float]:
+    """The controller's car on the usable grip (module docstring) and its friction scale; the
+    parameters unchanged and 1.0 when the friction scale is not identified."""
+    scale = (
+        None
+        if identification is None
+        else usable_grip(identification.get("friction_scale"), k_sigma)
+    )
+    if scale is None:
+        return params, 1.0
+    tyres = {
+        "tyre_front": scaled_friction(params.tyre_front, scale),
+        "tyre_rear": scaled_friction(params.tyre_rear, scale),
+    }
+    return dataclasses.replace(params, **tyres), scale
+
+
+@dataclass(frozen=True)
+class ExploreOptions:
+    """Settings of :func:`explore` (module docstring); grips are fractions of the file's."""
+
+    start_grip: float = 0.5
+    step: float = 0.1
+    caution: float = LEARNED_GRIP_CAUTION
+    k_sigma: float = K_SIGMA
+    tolerance: float = 0.02
+    max_laps: int = 8
+    backoff: float = 0.05
+    max_grip: float = 1.2
+    controller: str = "mpc"
+    rate_hz: float = 50.0
+    """Grid of the logs the identification reads (Hz)."""
+
+    def __post_init__(self):
+        checks = {
+            "start_grip": 0 < self.start_grip <= self.max_grip,
+            "step": self.step > 0,
+            "caution": 0 < self.caution <= 1,
+            "k_sigma": self.k_sigma >= 0,
+            "tolerance": self.tolerance > 0,
+            "max_laps": self.max_laps >= 1,
+            "backoff": 0 <= self.backoff < 1,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"exploration options out of range: {', '.join(bad)}")
+
+
+@dataclass(frozen=True)
+class LapRecord:
+    """One exploration lap: the grip it used, the limits identified from all laps up to it."""
+
+    lap: int
+    grip_used: float
+    model_scale: float
+    lap_time_s: float | None
+    cones: int
+    violations: int
+    max_abs_vy_mps: float
+    incident: str
+    friction_scale: float
+    friction_sigma: float
+    identified: bool
+    reason: str
+    next_grip: float
+
+    def row(self) -> dict:
+        """As plain data (a sigma that is not known: None)."""
+        d = dataclasses.asdict(self)
+        return {
+            k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in d.items()
+        }
+
+
+@dataclass(frozen=True)
+class Exploration:
+    """The laps, the identification from all of them and the grip the race will use."""
+
+    laps: tuple[LapRecord, ...]
+    identification: Identification | None
+    grip: float
+    converged: bool
+    stop: str
+
+    @property
+    def laps_needed(self) -> int:
+        return len(self.laps)
+
+    def table(self) -> str:
+        head = f"{'lap':>3} {'grip used':>9} {'identified':>16} {'lap s':>7} {'cones':>5}  note"
+        lines = [head]
+        for r in self.laps:
+            ident = f"{r.friction_scale:.3f}+-{r.friction_sigma:.3f}" if r.identified else "no"
+            t = f"{r.lap_time_s:7.2f}" if r.lap_time_s is not None else "      -"
+            note = r.incident or ("" if r.identified else r.reason)
+            lines.append(f"{r.lap:>3} {r.grip_used:9.3f} {ident:>16} {t} {r.cones:>5}  {note}")
+        lines.append(f"-> grip {self.grip:.3f} after {self.laps_needed} laps ({self.stop})")
+        return "\n".join(lines)
+
+
+def _controller(name: str, params: VehicleParams, identification, grip: float, k_sigma: float):
+    """The controller at grip used ``grip`` on the learned car of ``identification``: the MPC
+    with ``reference.grip_caution`` = grip / s_model and the identified delays
+    (:func:`~festgp.sysid.identification.mpc_overrides`); a baseline with the speed caution
+    sqrt(grip / s_model) (corner speeds go with the square root of the grip)."""
+    car, scale = learned_params(params, identification, k_sigma)
+    if name not in ("mpc", "linear-mpc"):  # a baseline: the caution scales its QSS target
+        return make_controller(name, car, caution=math.sqrt(grip / scale)), scale
+    options = {"reference": {"grip_caution": grip / scale}}
+    if identification is not None:
+        options.update(mpc_overrides(identification))
+    return make_controller(name, car, **options), scale
+
+
+def next_grip(
+    grip: float,
+    usable: float | None,
+    options: ExploreOptions,
+    *,
+    incident: bool = False,
+    clean: float | None = None,
+) -> float:
+    """The grip used on the next lap (module docstring): ``grip`` this lap's, ``usable`` s - k
+    sigma from all laps (None: not identified), ``clean`` the last lap's without incident."""
+    o = options
+    if incident:
+        return max(grip - o.step, 0.5 * grip) if clean is None else (1.0 - o.backoff) * clean
+    if usable is not None:
+        return min(grip + o.step, o.caution * usable, o.max_grip)
+    return min(grip + o.step, o.max_grip)
+
+
+def _incident(summary: dict, vy_limit: float) -> str:
+    s = summary
+    parts = []
+    if s.get("aborted"):
+        parts.append(f"aborted: {s['aborted']}")
+    if s["cones_hit"]:
+        parts.append(f"{s['cones_hit']} cones")
+    if s["track_limit_violations"]:
+        parts.append(f"{s['track_limit_violations']} track-limit violations")
+    if s["max_abs_vy_mps"] > vy_limit:
+        parts.append(f"|v_y| {s['max_abs_vy_mps']:.2f} > {vy_limit:g} m/s")
+    if not s["lap_times_s"]:
+        parts.append("lap not completed")
+    return "; ".join(parts)
+
+
+def _channels(bag: Path, track, rate_hz: float):
+    ds = load_dataset(bag, rate_hz)
+    return limit_channels(ds, from_dataset(ds, track=track))
+
+
+def explore(
+    track,
+    plant,
+    out: Path,
+    options: ExploreOptions | None = None,
+    *,
+    seed: int = 0,
+    progress: Callable[[LapRecord], None] | None = None,
+) -> Exploration:
+    """Drive, identify and raise the grip lap by lap (module docstring); a bag per lap in
+    ``out/lap_NN/``. ``plant``: a built plant (:func:`festgp.factory.make_plant`); the controller
+    starts from its car file's parameters."""
+    o = options or ExploreOptions()
+    out = Path(out)
+    params, car = plant.car.params, plant.car
+    cfg = MPCConfig()
+    vy_limit = cfg.constraints.lateral_max if cfg.constraints.lateral_limit == "vy" else math.inf
+    grip, ident, clean = o.start_grip, None, None
+    records, channels = [], []
+    converged, stop = False, f"lap budget ({o.max_laps}) used"
+    for lap in range(o.max_laps):
+        controller, scale = _controller(o.controller, params, ident, grip, o.k_sigma)
+        bag = out / f"lap_{lap:02d}" / "bag"
+        meta = {"exploration_lap": lap, "grip_used": grip, "model_scale": scale}
+        with BagRecorder(bag, extra_state_fields=GT_EXTRAS, metadata=meta) as rec:
+            s = run_closed_loop(track, controller, plant, laps=1, seed=seed + lap, recorder=rec)
+        s = s.summary
+        incident = _incident(s, vy_limit)
+        ch = _channels(bag, track, o.rate_hz)
+        if ch is not None:
+            channels.append(ch)
+        if channels:
+            ident = identify_limits(channels, params, car)
+        est = None if ident is None else ident.get("friction_scale")
+        usable = usable_grip(est, o.k_sigma)
+        nxt = next_grip(grip, usable, o, incident=bool(incident), clean=clean)
+        if incident:
+            stop = f"incident at lap {lap}: {incident}"
+        rec = LapRecord(
+            lap=lap,
+            grip_used=grip,
+            model_scale=scale,
+            lap_time_s=s["lap_times_s"][0] if s["lap_times_s"] else None,
+            cones=int(s["cones_hit"]),
+            violations=int(s["track_limit_violations"]),
+            max_abs_vy_mps=float(s["max_abs_vy_mps"]),
+            incident=incident,
+            friction_scale=float(est.value) if est is not None else 1.0,
+            friction_sigma=float(est.sigma) if est is not None else math.nan,
+            identified=usable is not None,
+            reason="" if est is None else est.reason,
+            next_grip=nxt,
+        )
+        records.append(rec)
+        if progress is not None:
+            progress(rec)
+        if incident:
+            grip = nxt
+            break
+        clean, done = grip, usable is not None and abs(nxt - grip) < o.tolerance
+        grip = nxt
+        if done:
+            converged, stop = True, f"converged (change < {o.tolerance:g})"
+            break
+    return Exploration(tuple(records), ident, grip, converged, stop)
+
+
+def race(
+    track,
+    plant,
+    exploration: Exploration,
+    *,
+    laps: int = 3,
+    seed: int = 100,
+    recorder=None,
+    controller: str = "mpc",
+    k_sigma: float = K_SIGMA,
+) -> dict:
+    """``laps`` laps of the learned car at the exploration's final grip; the run's summary with
+    the plant's own QSS lap (``qss_lap_time_s``: on the grip the plant states, else its car
+    file's) and the best flying lap (``flying_lap_s``, and its ratio to that QSS lap)."""
+    ctl, scale = _controller(
+        controller, plant.car.params, exploration.identification, exploration.grip, k_sigma
+    )
+    qss = qss_reference(track, plant_grip(plant)[0])
+    s = run_closed_loop(
+        track, ctl, plant, laps=laps, seed=seed, recorder=recorder, qss_lap_time_s=qss
+    ).summary
+    flying = s["lap_times_s"][1:]
+    s["flying_lap_s"] = min(flying) if flying else None
+    s["flying_lap_ratio_to_qss"] = min(flying) / qss if flying else None
+    s["grip_used"], s["model_scale"] = exploration.grip, scale
+    return s
+
+
+def summary(exploration: Exploration, race_summary: dict | None = None) -> dict:
+    """JSON-able summary of a learn run: per lap, the result and the race."""
+    e = exploration
+    ident = None if e.identification is None else e.identification.section("exploration laps")
+    out = {
+        "laps_needed": e.laps_needed,
+        "converged": e.converged,
+        "stop": e.stop,
+        "grip": e.grip,
+        "laps": [r.row() for r in e.laps],
+        "identification": ident,
+    }
+    if race_summary is not None:
+        out["race"] = race_summary
+    return json.loads(json.dumps(out, default=str))
+
+
+def plot_exploration(exploration: Exploration, path: Path, race_summary: dict | None = None):
+    """Grip used and identified (+- sigma) and lap time per lap; saved as a PNG."""
+    import matplotlib  # lazy: plotting only
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # lazy: plotting only
+
+    laps = [r.lap for r in exploration.laps]
+    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    a.plot(laps, [r.grip_used for r in exploration.laps], "o-", label="grip used")
+    idl = [r for r in exploration.laps if r.identified]
+    if idl:
+        a.errorbar(
+            [r.lap for r in idl],
+            [r.friction_scale for r in idl],
+            yerr=[r.friction_sigma for r in idl],
+            fmt="s",
+            capsize=3,
+            label="identified friction scale +- sigma",
+        )
+    if race_summary and race_summary.get("lap_times_s"):
+        n, k = len(laps), len(race_summary["lap_times_s"])
+        a.plot(range(n, n + k), [race_summary["grip_used"]] * k, "s-", label="race grip used")
+    a.set_ylabel("x file's grip")
+    a.legend()
+    b.plot(laps, [r.lap_time_s or math.nan for r in exploration.laps], "o-", label="exploration")
+    if race_summary and race_summary.get("lap_times_s"):
+        n = len(laps)
+        times = race_summary["lap_times_s"]
+        b.plot(range(n, n + len(times)), times, "s-", label="race")
+        if race_summary.get("qss_lap_time_s"):
+            b.axhline(race_summary["qss_lap_time_s"], ls="--", color="grey", label="plant QSS")
+    b.set_xlabel("lap")
+    b.set_ylabel("lap time (s)")
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+LEARN_OUTPUTS = ("explore", "race", "summary.json", "learn.png")
+"""What a ``festgp learn`` folder holds."""
+
+
+def learn(
+    track_name: str,
+    plant_file: str | Path = "fest18_real",
+    out: Path = Path("out/learn"),
+    *,
+    options: ExploreOptions | None = None,
+    race_laps: int = 3,
+    seed: int = 0,
+    progress: Callable[[LapRecord], None] | None = None,
+) -> dict:
+    """Explore (:func:`explore`), then race ``race_laps`` laps on the learned car; writes
+    ``out/`` (explore/lap_NN/bag, race/bag, summary.json, learn.png) atomically
+    (:func:`festgp.outputs.output_dir`) and returns the summary."""
+    out = check_output(out, known=LEARN_OUTPUTS)
+    track = load_track(track_name)
+    plant = make_plant(plant_file, track)
+    with output_dir(out, known=LEARN_OUTPUTS) as work:
+        e = explore(track, plant, work / "explore", options, seed=seed, progress=progress)
+        meta = {"track": track_name, "plant_file": str(plant_file), "grip_used": e.grip}
+        with BagRecorder(work / "race" / "bag", extra_state_fields=GT_EXTRAS, metadata=meta) as rec:
+            c = (options or ExploreOptions()).controller
+            r = race(track, plant, e, laps=race_laps, seed=seed + 1000, recorder=rec, controller=c)
+        result = {"track": track.name, "plant_file": str(plant_file), **summary(e, r)}
+        write_summary(result, work)
+        plot_exploration(e, work / "learn.png", r)
+    return result

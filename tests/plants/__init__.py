@@ -1,0 +1,1 @@
+"""Plants from outside festgp, driven through ``--plant module:factory`` (docs/plants.md)."""
