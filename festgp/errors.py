@@ -52,3 +52,8 @@ class LogFileError(InputFileError):
 
     ``field`` names the topic at fault where there is one.
     """
+
+
+class LogMapError(LogFileError):
+    """A log map (which topic, field and unit holds each channel) is malformed, or names a topic,
+    field or message type the log lacks. ``field`` names the map entry at fault."""

@@ -148,7 +148,7 @@ def test_real_plant_mismatch_is_caught(real_bag, params, ideal_report):
 def test_without_ground_truth_auto_uses_slam(ideal_bag, params, ideal_report, monkeypatch):
     ds = validation.load_dataset(ideal_bag, 20.0)
     no_gt = dataclasses.replace(ds, gt_state=None, gt_fields=())
-    monkeypatch.setattr(validation, "load_dataset", lambda path, rate_hz: no_gt)
+    monkeypatch.setattr(validation, "load_dataset", lambda path, rate_hz, logmap=None: no_gt)
     with pytest.raises(ValueError, match="no /ground_truth/state"):
         validate_bag(ideal_bag, params, reference="ground_truth")
     r = validate_bag(ideal_bag, _bicycle_params(params))

@@ -37,6 +37,7 @@ import numpy as np
 from festgp.errors import LogFileError
 from festgp.logs import topics as T
 from festgp.logs.dataset import load_dataset
+from festgp.logs.logmap import LogMap
 from festgp.logs.smoother import smooth_log
 from festgp.track import load_track
 from festgp.track.laps import lap_index
@@ -144,6 +145,8 @@ def from_dataset(
             raise LogFileError(ds.path, f"reference={reference!r} needs {T.SLAM_ODOM} and {T.IMU}")
         xy, psi, pose_age = ds.slam_xy, ds.slam_yaw, np.asarray(ds.age[T.SLAM_ODOM])
         if reference == "smoothed":
+            if ds.imu_a is None:
+                raise LogFileError(ds.path, "reference='smoothed' needs the IMU accelerations")
             v = np.column_stack([smooth_log(ds)[0], ds.imu_r])
             age = None
         else:
@@ -155,6 +158,8 @@ def from_dataset(
             raise LogFileError(ds.path, f"steering='measured' needs {T.STEERING}")
         steer = ds.steer_rad
     else:
+        if "steering_angle" not in ds.cmd_fields:
+            raise LogFileError(ds.path, "steering='command' needs command.steering_angle")
         steer = ds.cmd[:, ds.cmd_fields.index("steering_angle")]
     laps = dataset_laps(ds, track, lap_s) if laps is None else np.asarray(laps, dtype=int)
     if laps.shape != (n,):
@@ -175,7 +180,11 @@ def from_dataset(
         xy=None if xy is None else np.asarray(xy, dtype=float),
         psi=None if psi is None else np.asarray(psi, dtype=float),
         pose_age_s=pose_age,
-        steer_rate_radps=np.asarray(ds.cmd[:, ds.cmd_fields.index("steering_rate")], dtype=float),
+        steer_rate_radps=(
+            np.asarray(ds.cmd[:, ds.cmd_fields.index("steering_rate")], dtype=float)
+            if "steering_rate" in ds.cmd_fields
+            else None
+        ),
         steer_true_rad=np.asarray(ds.gt("delta"), dtype=float) if has_gt else None,
     )
 
@@ -188,12 +197,13 @@ def read_logs(
     steering: SteeringSource = "measured",
     track=None,
     lap_s: float = 25.0,
+    logmap: LogMap | None = None,
 ) -> list[LogArrays]:
     """:func:`from_dataset` of each bag folder read at ``rate_hz`` (:func:`~festgp.logs.
-    load_dataset`)."""
+    load_dataset`); ``logmap``: where the channels are in logs festgp did not write."""
     return [
         from_dataset(
-            load_dataset(b, rate_hz),
+            load_dataset(b, rate_hz, logmap=logmap),
             reference=reference,
             steering=steering,
             track=track,

@@ -13,6 +13,10 @@ or before t, although the car only *knew* it at t + latency. With
 had at t. Ground truth (``/ground_truth/state``) is linearly interpolated between the samples
 around t (``psi`` unwrapped first, so a +-pi wrap is not smeared).
 
+A log festgp did not write (other topics, message types, units, frames; ROS 1 bags; CSV or
+Parquet tables) is read through a log map (``logmap=``, :mod:`festgp.logs.logmap`) into the same
+per-topic series (:func:`festgp.logs.readers.read_series`); the alignment below is the same.
+
 Robustness:
 
 * A sample (message) with any NaN/inf in the values used is dropped before alignment, so the
@@ -48,6 +52,8 @@ from festgp.logs.bag import (
     read_run_metadata,
     verify_bag,
 )
+from festgp.logs.logmap import LogMap
+from festgp.logs.readers import Series, read_series
 
 DATASET_TOPICS = (T.SLAM_ODOM, T.IMU, T.WHEEL_SPEEDS, T.STEERING, T.COMMAND)
 """Topics :func:`load_dataset` requires by default: what the real car records."""
@@ -58,14 +64,6 @@ ANGLE_FIELDS = frozenset({"psi"})
 
 _NS = 1_000_000_000
 _NPZ_FORMAT = "festgp_logdataset/1"
-
-
-@dataclass
-class _Series:
-    stamp_ns: np.ndarray
-    log_ns: np.ndarray
-    values: np.ndarray
-    names: tuple[str, ...]
 
 
 def _by_name(path, topic, i, msg, attr: str, wanted: Sequence[str], cache: dict):
@@ -89,7 +87,7 @@ def _by_name(path, topic, i, msg, attr: str, wanted: Sequence[str], cache: dict)
     return arr[idx]
 
 
-def _decode(path: Path, topic: str, msgs: list[tuple[int, Any]]) -> _Series:
+def _decode(path: Path, topic: str, msgs: list[tuple[int, Any]]) -> Series:
     n = len(msgs)
     log_ns = np.fromiter((lt for lt, _ in msgs), dtype=np.int64, count=n)
     stamp_ns = np.fromiter(
@@ -150,7 +148,7 @@ def _decode(path: Path, topic: str, msgs: list[tuple[int, Any]]) -> _Series:
         values = np.array(rows, dtype=np.float64).reshape(n, len(names))
     else:  # pragma: no cover - guarded by load_dataset
         raise ValueError(f"no decoder for topic {topic}")
-    return _Series(stamp_ns, log_ns, values, names)
+    return Series(stamp_ns, log_ns, values, names)
 
 
 @dataclass
@@ -205,6 +203,10 @@ class LogDataset:
     gt_state: np.ndarray | None = None
     """(N, k) ground-truth state, linearly interpolated, columns ``gt_fields``."""
     gt_fields: tuple[str, ...] = ()
+    missing: tuple[str, ...] = ()
+    """Optional channels of the log map that the log lacks (their arrays are None or NaN)."""
+    sources: dict[str, str] = field(default_factory=dict)
+    """Channel -> ``topic field [unit]`` it was read from (empty: festgp's own layout)."""
 
     ARRAYS = (
         "slam_xy",
@@ -255,6 +257,8 @@ class LogDataset:
             "meta": self.meta,
             "cmd_fields": list(self.cmd_fields),
             "gt_fields": list(self.gt_fields),
+            "missing": list(self.missing),
+            "sources": self.sources,
         }
         arrays["info_json"] = np.array(json.dumps(info))
         np.savez_compressed(path, **arrays)
@@ -288,6 +292,8 @@ class LogDataset:
                     meta=info["meta"],
                     cmd_fields=tuple(info["cmd_fields"]),
                     gt_fields=tuple(info["gt_fields"]),
+                    missing=tuple(info.get("missing", ())),
+                    sources=dict(info.get("sources", {})),
                     **arrays,
                 )
         except (OSError, KeyError, ValueError) as exc:
@@ -304,45 +310,8 @@ def _gap_threshold_s(topic: str, key: np.ndarray, max_gap_s, gap_factor: float) 
     return math.inf if d.size == 0 else gap_factor * float(np.median(d)) / _NS
 
 
-def load_dataset(
-    path: str | Path,
-    rate_hz: float = 20.0,
-    topics: Sequence[str] = DATASET_TOPICS,
-    *,
-    optional: Sequence[str] = OPTIONAL_TOPICS,
-    align: str = "stamp",
-    gap_factor: float = 3.0,
-    max_gap_s: float | Mapping[str, float] | None = None,
-    min_rows: int = 10,
-    verify: bool = True,
-) -> LogDataset:
-    """Read a bag into a :class:`LogDataset` on a uniform ``rate_hz`` grid.
-
-    Args:
-        path: rosbag2 folder (as :class:`~festgp.logs.bag.BagRecorder` writes it).
-        rate_hz: grid rate.
-        topics: required topics (subset of ``DATASET_TOPICS + OPTIONAL_TOPICS``).
-        optional: topics loaded only when the bag has them.
-        align: ``"stamp"`` (hold by header.stamp, default) or ``"log_time"`` (by arrival time).
-        gap_factor: gap threshold as a multiple of each topic's median sample period.
-        max_gap_s: explicit gap threshold (s), one for all or per topic name (overrides factor).
-        min_rows: fewer grid rows than this is an error.
-        verify: check the bag files against the checksums in ``festgp_run.json`` first.
-
-    Raises:
-        LogFileError: missing/corrupt bag, missing or mistyped topic, malformed message,
-            no overlap or too few rows.
-    """
-    path = Path(path)
-    known = DATASET_TOPICS + OPTIONAL_TOPICS
-    unknown = [t for t in (*topics, *optional) if t not in known]
-    if unknown:
-        raise ValueError(f"load_dataset cannot decode topics {unknown}; known: {list(known)}")
-    if align not in ("stamp", "log_time"):
-        raise ValueError(f"align must be 'stamp' or 'log_time', got {align!r}")
-    if not (rate_hz > 0 and math.isfinite(rate_hz)):
-        raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
-
+def _legacy_topics(path: Path, topics, optional, verify: bool) -> list[str]:
+    """The topics of festgp's own layout to load, checked for presence and type."""
     if verify:
         verify_bag(path)
     present = bag_topics(path)
@@ -360,21 +329,72 @@ def load_dataset(
             raise LogFileError(
                 path, f"topic has type {present[topic].msgtype}, expected {want}", field=topic
             )
+    return load
 
-    msgs = read_messages(path, load, verify=False)
-    series: dict[str, _Series] = {}
+
+def load_dataset(
+    path: str | Path,
+    rate_hz: float = 20.0,
+    topics: Sequence[str] = DATASET_TOPICS,
+    *,
+    optional: Sequence[str] = OPTIONAL_TOPICS,
+    align: str = "stamp",
+    gap_factor: float = 3.0,
+    max_gap_s: float | Mapping[str, float] | None = None,
+    min_rows: int = 10,
+    verify: bool = True,
+    logmap: LogMap | None = None,
+) -> LogDataset:
+    """Read a bag into a :class:`LogDataset` on a uniform ``rate_hz`` grid.
+
+    Args:
+        path: rosbag2 folder (as :class:`~festgp.logs.bag.BagRecorder` writes it).
+        rate_hz: grid rate.
+        topics: required topics (subset of ``DATASET_TOPICS + OPTIONAL_TOPICS``).
+        optional: topics loaded only when the bag has them.
+        align: ``"stamp"`` (hold by header.stamp, default) or ``"log_time"`` (by arrival time).
+        gap_factor: gap threshold as a multiple of each topic's median sample period.
+        max_gap_s: explicit gap threshold (s), one for all or per topic name (overrides factor).
+        min_rows: fewer grid rows than this is an error.
+        verify: check the bag files against the checksums in ``festgp_run.json`` first.
+        logmap: where the channels are (:mod:`festgp.logs.logmap`), for a log festgp did not
+            write (:func:`festgp.logs.readers.read_series`: ROS 1 and 2 bags, CSV, Parquet);
+            None: festgp's own layout. With a map, ``topics`` and ``optional`` are the map's.
+
+    Raises:
+        LogFileError: missing/corrupt bag, missing or mistyped topic, malformed message,
+            no overlap or too few rows.
+    """
+    path = Path(path)
+    known = DATASET_TOPICS + OPTIONAL_TOPICS
+    unknown = [t for t in (*topics, *optional) if t not in known]
+    if unknown:
+        raise ValueError(f"load_dataset cannot decode topics {unknown}; known: {list(known)}")
+    if align not in ("stamp", "log_time"):
+        raise ValueError(f"align must be 'stamp' or 'log_time', got {align!r}")
+    if not (rate_hz > 0 and math.isfinite(rate_hz)):
+        raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+
+    mapped = None
+    if logmap is not None:
+        mapped = read_series(path, logmap, verify=verify)
+        load = list(mapped.series)
+    else:
+        load = _legacy_topics(path, topics, optional, verify)
+        msgs = read_messages(path, load, verify=False)
+    series: dict[str, Series] = {}
     dropped: dict[str, int] = {}
     counts: dict[str, int] = {}
     keys: dict[str, np.ndarray] = {}
     for topic in load:
-        s = _decode(path, topic, msgs.get(topic, []))
+        s = mapped.series[topic] if mapped else _decode(path, topic, msgs.get(topic, []))
         counts[topic] = int(s.values.shape[0])
         finite = np.isfinite(s.values).all(axis=1)
         dropped[topic] = int((~finite).sum())
-        s = _Series(s.stamp_ns[finite], s.log_ns[finite], s.values[finite], s.names)
+        s = Series(s.stamp_ns[finite], s.log_ns[finite], s.values[finite], s.names)
         key = s.stamp_ns if (align == "stamp" or topic in OPTIONAL_TOPICS) else s.log_ns
         order = np.argsort(key, kind="stable")
-        s = _Series(s.stamp_ns[order], s.log_ns[order], s.values[order], s.names)
+        s = Series(s.stamp_ns[order], s.log_ns[order], s.values[order], s.names)
         keys[topic] = key[order]
         if s.values.shape[0] == 0:
             raise LogFileError(
@@ -432,8 +452,11 @@ def load_dataset(
         dropped=dropped,
         counts=counts,
         gap_s=gap_s,
-        meta=read_run_metadata(path),
+        meta=read_run_metadata(path) if (mapped is None or path.is_dir()) else {},
     )
+    if mapped is not None:
+        _fill_mapped(ds, held, series, mapped, logmap)
+        return ds
     if T.SLAM_ODOM in held:
         v = held[T.SLAM_ODOM]
         ds.slam_xy, ds.slam_yaw, ds.slam_v = v[:, 0:2], v[:, 2], v[:, 3:6]
@@ -448,6 +471,50 @@ def load_dataset(
     if T.GT_STATE in held:
         ds.gt_state, ds.gt_fields = held[T.GT_STATE], series[T.GT_STATE].names
     return ds
+
+
+def _columns(held, series, topic: str, wanted: Sequence[str]) -> np.ndarray | None:
+    """Columns ``wanted`` of a held topic (NaN where the log lacks one); None: none present."""
+    if topic not in held:
+        return None
+    names = series[topic].names
+    if not any(w in names for w in wanted):
+        return None
+    v = held[topic]
+    return np.column_stack(
+        [v[:, names.index(w)] if w in names else np.full(v.shape[0], math.nan) for w in wanted]
+    )
+
+
+def _fill_mapped(ds: LogDataset, held, series, mapped, logmap: LogMap) -> None:
+    """The arrays of a log read through a log map; a bicycle angle from the rack if need be."""
+    slam = _columns(held, series, T.SLAM_ODOM, ("x", "y", "yaw", "vx", "vy", "r"))
+    ds.slam_xy, ds.slam_yaw, ds.slam_v = slam[:, 0:2], slam[:, 2], slam[:, 3:6]
+    imu = _columns(held, series, T.IMU, ("r", "ax", "ay"))
+    ds.imu_r = imu[:, 0]
+    ds.imu_a = _columns(held, series, T.IMU, ("ax", "ay"))
+    ds.wheel_omega = _columns(held, series, T.WHEEL_SPEEDS, T.WHEEL_NAMES)
+    rack = _columns(held, series, T.STEERING, ("rack",))
+    angle = _columns(held, series, T.STEERING, ("angle",))
+    ds.rack_m = None if rack is None else rack[:, 0]
+    if angle is not None:
+        ds.steer_rad = angle[:, 0]
+    elif rack is not None:
+        from festgp.physics.params import DEFAULT_CAR_FILE, load_car  # lazy: JAX physics
+
+        car = load_car(logmap.car or DEFAULT_CAR_FILE)
+        ch = car.params.chassis
+        ds.steer_rad = np.asarray(
+            car.ackermann.bicycle_angle(ds.rack_m, ch.track_width_m, ch.wheelbase_m), float
+        )
+        ds.sources["steering.angle"] = f"from steering.rack by the Ackermann table of {car.source}"
+    if T.COMMAND in held:
+        names = series[T.COMMAND].names
+        ds.cmd, ds.cmd_fields = held[T.COMMAND], names
+    if T.GT_STATE in held:
+        ds.gt_state, ds.gt_fields = held[T.GT_STATE], series[T.GT_STATE].names
+    ds.missing = mapped.missing
+    ds.sources = {**mapped.sources, **ds.sources}
 
 
 def _interp(grid: np.ndarray, key: np.ndarray, values: np.ndarray, names) -> np.ndarray:

@@ -446,6 +446,7 @@ def validate_bag(
     steering: str = "angle",
     substeps: int = 4,
     gp=None,
+    logmap=None,
 ) -> ValidationReport:
     """Multi-step prediction errors of the kinematic and dynamic bicycle on a logged run.
 
@@ -453,7 +454,8 @@ def validate_bag(
     ``rate_hz`` (several validations of one log read it once).
     ``params``: the :class:`VehicleParams` the models use (or a :class:`festgp.physics.Car`).
     ``gp``: a GP predictor; adds the model ``dynamic+gp`` (the dynamic bicycle + GP mean, as the
-    GP-MPC predicts).
+    GP-MPC predicts). ``logmap``: a :class:`festgp.logs.logmap.LogMap` for a log festgp did not
+    write.
     See the module docstring for inputs, reference and metrics.
 
     Raises:
@@ -483,7 +485,7 @@ def validate_bag(
         if ds.rate_hz != float(rate_hz):
             raise ValueError(f"{ds.path}: loaded at {ds.rate_hz:g} Hz, not rate_hz={rate_hz:g}")
     else:
-        ds = load_dataset(bag_path, rate_hz)
+        ds = load_dataset(bag_path, rate_hz, logmap=logmap)
     n = len(ds)
     if reference == "auto":
         reference = "ground_truth" if ds.gt_state is not None else "slam"
