@@ -30,6 +30,8 @@ _EUFS_FIELDS = {
     "cones_orange": "orange",
     "cones_left, cones_right": "blue, yellow",
 }
+RING_SPREAD_M = 0.45
+"""Largest radius spread (standard deviation) of a skidpad's inner cone ring (m)."""
 _TUM_FIELDS = {"centre": "x_m, y_m", "width_left": "w_tr_left_m", "width_right": "w_tr_right_m"}
 
 
@@ -262,25 +264,38 @@ def _circle_fit(pts: np.ndarray) -> tuple[np.ndarray, float]:
     return centre, float(np.sqrt(max(sol[2] + centre @ centre, 0.0)))
 
 
+def _two_means_split(r: np.ndarray) -> float:
+    """Threshold between two clusters of values (1-D two-means, Lloyd iterations)."""
+    split = 0.5 * (float(r.min()) + float(r.max()))
+    for _ in range(20):
+        lo, hi = r[r < split], r[r >= split]
+        if len(lo) == 0 or len(hi) == 0:
+            break
+        split = 0.5 * (float(lo.mean()) + float(hi.mean()))
+    return split
+
+
 def _ring_pair(pts: np.ndarray):
     """Centre, inner and outer radius of two concentric cone rings, or None.
 
-    Split at the largest gap of the radii about a first circle fit, refit the centre on the
-    (complete) inner ring, and require a tight inner ring (radius spread <= 0.3 m).
+    Split the radii about a first circle fit into two clusters (two-means), refit the centre on
+    the inner ring and split again; require rings at least 1.5 m apart and a tight inner ring
+    (radius spread <= RING_SPREAD_M, so cone-map noise of 0.2-0.3 m is accepted).
     """
     if len(pts) < 10:
         return None
     centre, _ = _circle_fit(pts)
     r = np.hypot(*(pts - centre).T)
-    r_sorted = np.sort(r)
-    k = int(np.argmax(np.diff(r_sorted)))
-    split = 0.5 * (r_sorted[k] + r_sorted[k + 1])
-    if r_sorted[k + 1] - r_sorted[k] < 1.5 or np.count_nonzero(r < split) < 6:
+    split = _two_means_split(r)
+    if np.count_nonzero(r < split) < 6:
         return None
     centre, _ = _circle_fit(pts[r < split])
     dist = np.hypot(*(pts - centre).T)
+    split = _two_means_split(dist)
     inner, outer = dist[dist < split], dist[dist >= split]
-    if len(inner) < 6 or len(outer) < 4 or np.std(inner) > 0.3:
+    if len(inner) < 6 or len(outer) < 4 or np.std(inner) > RING_SPREAD_M:
+        return None
+    if np.median(outer) - np.median(inner) < 1.5:
         return None
     return centre, float(np.median(inner)), float(np.median(outer))
 
