@@ -1,13 +1,19 @@
-"""ROS benchmark (issue 6): end-to-end latency from odometry arrival to the CAN frame, and
-deadline misses, with the simulator bridge and the controller node as separate processes on
-loopback, CAN between them on ``festgp_local`` (Unix sockets), and a busy loop on the second core.
+"""ROS benchmark (issues 6, 24): the controller node's latency and deadline misses, and the drive,
+with the simulator bridge and the controller node as separate processes on loopback, CAN between
+them on ``festgp_local`` (Unix sockets), and a busy loop on the second core.
 
     .venv/bin/python bench/ros_latency.py --minutes 10 --rates 20 50 --out bench/results
 
 The controller node runs in this process, pinned to CPU 0; the bridge and the load on CPU 1.
-Latency = odometry callback -> the first command frame sent after it (includes the wait for the
-timer's phase: up to one period); tick = the timer callback's compute time; a deadline miss is a
-tick longer than its period; a late tick is one that started more than 1.5 periods after the last.
+Reported: compute -> frame (the tick's start, a pose's or the timer's callback, to its CAN frame
+sent), pose -> frame (odometry callback -> the first CAN frame sent after it: with ticks on the
+poses the compute only, with a fixed timer also the wait for its phase), the tick (compute time
+without the RTI preparation that follows the frame), the preparation, each part of the tick
+(:attr:`ControllerNode.profile_ms`), what started the ticks; a deadline miss is a tick longer
+than the period (``tick_and_prepare_over_period``: the tick and its preparation); a late tick
+one that started more than 1.5 periods after the last; and the drive: laps, lap times, cones hit
+and track-limit violations (the bridge's metrics).
+``--trigger timer`` gives the fixed-timer node to compare against.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ def _pin(cpu: int):
     return f
 
 
-def run_rate(rate_hz: float, minutes: float, load: bool, track: str) -> dict:
+def run_rate(rate_hz: float, minutes: float, load: bool, track: str, trigger: str) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -65,6 +71,7 @@ def run_rate(rate_hz: float, minutes: float, load: bool, track: str) -> dict:
         context=ctx,
         parameter_overrides=[
             Parameter("rate_hz", value=float(rate_hz)),
+            Parameter("trigger", value=trigger),
             Parameter("can_interface", value="festgp_local"),
             Parameter("can_channel", value=channel),
         ],
@@ -103,16 +110,38 @@ def run_rate(rate_hz: float, minutes: float, load: bool, track: str) -> dict:
         rclpy.shutdown(context=ctx)
     period = 1e3 / rate_hz
     tick = np.asarray(node.tick_ms)
+    prep = np.asarray(node.prepare_ms)
     gaps = np.asarray(node.period_ms)
+    n = min(len(tick), len(prep))  # every drive tick prepares its next step
+    busy = tick[-n:] + prep[-n:] if n else tick
     return {
         "rate_hz": rate_hz,
         "minutes": minutes,
+        "trigger": trigger,
         "cpu_load_on_second_core": load,
-        "latency_odom_to_can_ms": percentiles(node.latency_ms, count=True),
+        "compute_to_frame_ms": percentiles(node.compute_ms, count=True),
+        "pose_to_frame_ms": percentiles(node.latency_ms, count=True),
         "tick_ms": percentiles(tick, count=True),
+        "prepare_ms": percentiles(prep, count=True),
+        "tick_parts_ms": {
+            k: percentiles(v, count=True, nan_when_empty=True) for k, v in node.profile_ms.items()
+        },
+        "triggers": dict(node.triggers),
         "deadline_misses": int((tick > period).sum()),
+        "tick_and_prepare_over_period": int((busy > period).sum()),
         "late_ticks": int((gaps > 1.5 * period).sum()),
         "loop_events": dict(node.loop.events),
+        "drive": {
+            key: status.get(key)
+            for key in (
+                "laps_completed",
+                "lap_times_s",
+                "cones_hit",
+                "track_limit_violations",
+                "max_abs_lateral_error_m",
+                "pauses",
+            )
+        },
         "sim_status": status,
     }
 
@@ -123,19 +152,22 @@ def main() -> None:
     ap.add_argument("--rates", type=float, nargs="+", default=[20.0, 50.0])
     ap.add_argument("--track", default="festgp-trackdrive")
     ap.add_argument("--no-load", action="store_true")
+    ap.add_argument("--trigger", default="pose", choices=("pose", "fresher", "timer"))
     ap.add_argument("--out", type=Path, default=Path("bench/results"))
     args = ap.parse_args()
     results = []
     for rate in args.rates:
-        r = run_rate(rate, args.minutes, not args.no_load, args.track)
+        r = run_rate(rate, args.minutes, not args.no_load, args.track, args.trigger)
         results.append(r)
-        lat, tk = r["latency_odom_to_can_ms"], r["tick_ms"]
+        c, lat, tk = r["compute_to_frame_ms"], r["pose_to_frame_ms"], r["tick_ms"]
+        d = r["drive"]
         print(
-            f"{rate:g} Hz, {args.minutes:g} min: odom->CAN median {lat['median']:.2f} / p99 "
-            f"{lat['p99']:.2f} ms, tick median {tk['median']:.2f} / p99 {tk['p99']:.2f} ms, "
-            f"deadline misses {r['deadline_misses']} of {tk['n']}, late ticks {r['late_ticks']}, "
-            f"laps {r['sim_status'].get('laps_completed')}, "
-            f"cones {r['sim_status'].get('cones_hit')}",
+            f"{rate:g} Hz, {args.minutes:g} min, tick on {args.trigger}: compute->frame median "
+            f"{c['median']:.2f} / p99 {c['p99']:.2f} ms, pose->frame median {lat['median']:.2f} "
+            f"/ p99 {lat['p99']:.2f} ms, tick median {tk['median']:.2f} / p99 {tk['p99']:.2f} "
+            f"ms, deadline misses {r['deadline_misses']} of {tk['n']}, late ticks "
+            f"{r['late_ticks']}, laps {d['laps_completed']}, cones {d['cones_hit']}, "
+            f"violations {d['track_limit_violations']}",
             flush=True,
         )
     args.out.mkdir(parents=True, exist_ok=True)

@@ -88,6 +88,27 @@ def test_the_shifted_plan_drops_a_stage_and_extrapolates_the_last():
     np.testing.assert_array_equal(w, w0)
 
 
+def test_a_shift_by_part_of_a_stage_moves_the_plan_by_that_time():
+    n, dt, f, v = 6, 0.05, 0.4, 10.0  # 50 Hz on 50 ms stages: 0.4 of a stage per step
+    t = dt * np.arange(n + 1)
+    z = np.zeros((n + 1, NZ))
+    z[:, IVX] = v
+    z[:, IX], z[:, IS] = v * t, v * t  # heading +x at constant speed
+    w = np.zeros((n, NW))
+    w[:, IVS] = v
+    w[:, IA] = np.arange(n)
+    zs, ws = shift_plan(z, w, dt, f)
+    np.testing.assert_allclose(zs[:, IX], v * (t + f * dt), atol=1e-12)  # last one extrapolated
+    np.testing.assert_allclose(zs[:, IS], v * (t + f * dt), atol=1e-12)
+    np.testing.assert_allclose(ws[:-1, IA], np.arange(n - 1) + f)  # each new stage's share
+    assert ws[-1, IA] == w[-1, IA]
+    whole = shift_plan(z, w, dt)  # fraction 1: the one-stage shift, bit for bit
+    for a, b in zip(shift_plan(z, w, dt, 1.0), whole, strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="fraction"):
+        shift_plan(z, w, dt, 0.0)
+
+
 def test_an_estimate_is_refused_when_not_finite_or_stale(track):
     ok = _estimate(track, 10.0)
     assert estimate_fault(ok, 0.5) is None

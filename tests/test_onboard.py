@@ -252,3 +252,104 @@ def test_bag_replay_of_a_missing_bag_is_a_clear_error(car, track, tmp_path):
 
     with pytest.raises(LogFileError):
         replay_bag(ControlLoop(FakeController(), car, track=track), tmp_path / "nope")
+
+
+def _run_schedule(sched, poses, until_s, imu_hz=None):
+    """Play pose arrivals (and an IMU stream) into ``sched`` with its fallback deadline; the
+    tick times and what started each."""
+    events = [(t, "pose") for t in poses]
+    if imu_hz:
+        events += [(k / imu_hz, "imu") for k in range(int((until_s + 0.1) * imu_hz))]
+    events.sort()
+    ticks, t, i = [], 0.0, 0
+    while t < until_s:
+        deadline = sched.deadline_s(t)
+        nxt = events[i][0] if i < len(events) else math.inf
+        if deadline is not None and deadline < nxt - 1e-6:  # a tie: the measurement
+            t = deadline
+            if not sched.due(t):  # moved on: it waits for a pose about to come
+                continue
+            kind = "timer"
+        else:
+            t, kind = events[i]
+            i += 1
+            tick = sched.on_pose(t) if kind == "pose" else sched.on_imu(t)
+            if not tick:
+                continue
+        sched.ticked(t)
+        ticks.append((t, kind))
+    return ticks
+
+
+def test_ticks_lock_onto_the_poses_with_the_deadline_in_between():
+    from festgp.onboard.schedule import TickScheduler
+
+    rng = np.random.default_rng(0)
+    poses = 0.1 * np.arange(1, 40) + 0.003 + rng.uniform(-0.004, 0.004, 39)  # 10 Hz, jitter
+    ticks = _run_schedule(TickScheduler(0.05, "pose"), list(poses), 4.0)
+    times = np.array([t for t, _ in ticks])
+    pose_ticks = [t for t, k in ticks if k == "pose"]
+    assert len(pose_ticks) == len(poses)  # every pose ticks at once
+    later = times[(times > 0.5) & (times < poses[-1] + 1e-9)]  # the last gap waits for a pose
+    gaps = np.diff(later)
+    assert np.all(gaps > 0.04) and np.all(gaps < 0.06)  # locked: one tick per period
+    kinds = [k for t, k in ticks if 0.5 < t <= poses[-1]]
+    assert kinds.count("timer") >= len(kinds) // 2 - 1  # the deadline between the poses
+
+
+def test_the_deadline_ticks_every_period_when_the_poses_stop():
+    from festgp.onboard.schedule import TickScheduler
+
+    sched = TickScheduler(0.05, "pose")
+    ticks = _run_schedule(sched, [0.1, 0.2, 0.3], 1.0)
+    late = [t for t, k in ticks if t > 0.45]
+    assert all(k == "timer" for t, k in ticks if t > 0.45)
+    np.testing.assert_allclose(np.diff(late), 0.05, atol=1e-9)
+
+
+def test_timer_trigger_ignores_poses_and_fresher_ticks_on_the_imu():
+    from festgp.onboard.schedule import TickScheduler
+
+    timer = TickScheduler(0.05, "timer")
+    assert not timer.on_pose(0.1) and not timer.on_imu(0.1)
+    fresher = TickScheduler(0.05, "fresher")
+    ticks = _run_schedule(fresher, [], 1.0, imu_hz=100.0)
+    assert {k for _, k in ticks} == {"imu"}  # the IMU comes before every deadline
+    assert np.all(np.diff([t for t, _ in ticks]) >= 0.05 - 1e-9)
+    with pytest.raises(ValueError):
+        TickScheduler(0.05, "sometimes")
+
+
+def test_steering_from_can_is_preferred_and_the_topic_is_the_fallback(loop):
+    assert loop.steering(1.0, 1.0, 0.05, source="can")
+    assert not loop.steering(1.01, 1.01, 0.2)  # the topic while the CAN angle is fresh
+    assert loop.delta_meas == 0.05
+    assert loop.steering(1.2, 1.2, 0.2)  # no CAN frame for 0.2 s: the topic's angle
+    assert loop.delta_meas == 0.2
+    assert loop.events["steering from can"] == 1 and loop.events["steering from topic"] == 1
+
+
+def test_a_stale_imu_gives_the_poses_yaw_rate_not_a_fresh_one(loop):
+    loop.imu_sample(1.0, 1.0, 0.3)
+    odom(loop, 1.02, r_radps=0.1)
+    loop.tick(1.02)
+    est = loop.controller.steps[-1]
+    assert est.yaw_rate_radps == 0.3 and est.yaw_rate_fresh
+    odom(loop, 1.2, r_radps=0.1)
+    loop.tick(1.2)  # the IMU sample is 0.2 s old
+    est = loop.controller.steps[-1]
+    assert est.yaw_rate_radps == 0.1 and not est.yaw_rate_fresh
+
+
+def test_a_late_fallback_waits_for_the_pose_that_is_about_to_come():
+    from festgp.onboard.schedule import TickScheduler
+
+    sched = TickScheduler(0.05, "pose")  # grace 12.5 ms, min gap 25 ms
+    for t in (0.0, 0.1):  # 10 Hz poses, each ticks
+        assert sched.on_pose(t)
+        sched.ticked(t)
+    assert sched.due(0.15)  # on time: the tick between the poses
+    assert not sched.due(0.185)  # late (busy executor), the next pose is 15 ms away: wait
+    assert sched.wait_s(0.185) == pytest.approx(0.2 + 0.0125 - 0.185)
+    assert sched.due(0.2126)  # the pose did not come: the fallback ticks after all
+    assert sched.on_pose(0.2)  # it came: the pose ticks

@@ -282,3 +282,84 @@ def test_bus_that_goes_away_is_survived_and_recovered(guarded):
     frames = drive(guarded, 1.0)
     assert node.output.stats["reconnects"] >= 1
     assert frames and Mode.DRIVE in modes(frames[-3:]) and finite(frames)
+
+
+def test_poses_start_the_ticks(guarded):
+    node = guarded["node"]
+    before = node.triggers["pose"]
+    frames = drive(guarded, 0.6)
+    assert Mode.DRIVE in modes(frames)
+    assert node.triggers["pose"] - before >= 6  # 20 Hz poses: each one ticks, not the timer
+    assert len(node.compute_ms) > 0 and len(node.latency_ms) > 0
+
+
+def test_steering_comes_from_the_can_feedback_frame(guarded):
+    from festgp.can.codec import FeedbackFrame, encode_feedback
+
+    node, bus = guarded["node"], guarded["bus"]
+    drive(guarded, 0.2)
+    rack = 0.01
+    for k in range(3):  # a fresh frame before each tick
+        bus.send(encode_feedback(FeedbackFrame(rack, (0.0,) * 4), k).message)
+        drive(guarded, 0.05)
+    want = node.output.rack_map.delta_rad(rack)
+    assert node.loop.delta_meas == pytest.approx(want, abs=1e-4)
+    assert node.loop.events["steering from can"] >= 1
+
+
+def test_the_plan_messages_are_updated_in_place():
+    xy = np.c_[np.linspace(0.0, 10.0, 11), np.linspace(0.0, 5.0, 11) ** 2 / 5.0]
+    msgs = C.PlanMessages()
+    path, markers = msgs.update(xy, 1.0)
+    path2, markers2 = msgs.update(xy[::-1] + 1.0, 2.5)
+    assert path2 is path and markers2 is markers  # no new message for a plan of the same length
+    fresh = C.path_msg(xy[::-1] + 1.0, C.time_msg(2.5))
+    for a, b in zip(path2.poses, fresh.poses, strict=True):
+        assert (a.pose.position.x, a.pose.position.y) == (b.pose.position.x, b.pose.position.y)
+        assert a.pose.orientation.z == pytest.approx(b.pose.orientation.z, abs=1e-12)
+        assert a.pose.orientation.w == pytest.approx(b.pose.orientation.w, abs=1e-12)
+    assert (path2.header.stamp.sec, path2.header.stamp.nanosec) == (2, 500_000_000)
+    assert [(p.x, p.y) for p in markers2.markers[0].points] == [tuple(r) for r in xy[::-1] + 1.0]
+    assert msgs.update(xy[:5], 3.0)[0] is not path  # another length: built anew
+
+
+def test_cleanup_destroys_the_publishers_and_subscriptions(ctx):
+    node = ControllerNode(
+        "festgp_cleanup_test",
+        context=ctx,
+        parameter_overrides=[
+            Parameter("can_channel", value="festgp_test_cleanup"),
+            Parameter("controller", value="pure-pursuit"),
+        ],
+    )
+    try:
+        topics = {T.COMMAND, T.DIAGNOSTICS, "/control/plan", "/control/markers"}
+        node.trigger_configure()
+        assert topics <= {p.topic_name for p in node.publishers}
+        assert node.feedback is not None
+        node.trigger_cleanup()
+        assert not topics & {p.topic_name for p in node.publishers}
+        assert not {s.topic_name for s in node.subscriptions} & {T.SLAM_ODOM, T.IMU}
+        assert node.output is None and node.feedback is None
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "match"),
+    [
+        ("trigger", "sometimes", r"trigger.*must be one of \['pose', 'fresher', 'timer'\]"),
+        ("plan_rate_hz", 0.0, "plan_rate_hz.*must be positive"),
+    ],
+)
+def test_a_bad_tick_parameter_is_one_clear_error(ctx, name, value, match):
+    from festgp.ros.controller_node import NodeParameterError
+
+    node = ControllerNode(
+        "festgp_bad_parameter", context=ctx, parameter_overrides=[Parameter(name, value=value)]
+    )
+    try:
+        with pytest.raises(NodeParameterError, match=match):
+            node.configs()
+    finally:
+        node.destroy_node()

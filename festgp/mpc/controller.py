@@ -111,15 +111,19 @@ class MPCController:
         cfg = config if isinstance(config, MPCConfig) else load_mpc_config(config or "default")
         if sections:
             cfg = cfg.replace(**sections)
-        if gp is not None and cfg.calibration.mode != "off":
-            # the GP was trained on the angles sent: it holds the calibration error already
-            cfg = cfg.replace(calibration={"mode": "off"})
+        if gp is not None and cfg.calibration.mode != cfg.calibration.gp_mode:
+            # a GP controller's calibration is calibration.gp_mode (festgp.mpc.config.Calibration)
+            cfg = cfg.replace(calibration={"mode": cfg.calibration.gp_mode})
         self.config = cfg
         self.params = params
         self.gp = gp
         self.model_params = params if gp is None else LearnedParams(params, gp)
         self.rate_hz = float(cfg.rate_hz)
         self.ocp = OCP.build(cfg, self.model_params)
+        # the plan moves on by one control period per step: a stage, or a part of one above
+        # the stage rate (festgp.mpc.warm_start.shift_plan)
+        period_stages = 1.0 / (self.rate_hz * self.ocp.dt)
+        self.shift_fraction = 1.0 if period_stages > 1.0 - 1e-9 else period_stages
         if backend == "rti":
             self.solver = RTISolver(self.ocp, self.model_params)
         elif backend == "ipopt":
@@ -293,7 +297,7 @@ class MPCController:
             or not self._plan_sane()
         ):
             return
-        zbar, wbar = shift_plan(self.plan_z, self.plan_w, self.ocp.dt)
+        zbar, wbar = shift_plan(self.plan_z, self.plan_w, self.ocp.dt, self.shift_fraction)
         lin = self._linearise(zbar, wbar, zbar[0, :2], float(zbar[0, IS]))
         qp = self.solver.prepare(zbar - lin.shift, wbar, lin.pstage, self.a_prev, self.model_params)
         self._prepared = dataclasses.replace(lin, qp=qp, plan=self.plan_z)
@@ -344,11 +348,12 @@ class MPCController:
         elif first:
             zbar, wbar = self._initial_guess(x0, s0, launch=self.s_abs is None)
         else:
-            zbar, wbar = shift_plan(self.plan_z, self.plan_w, self.ocp.dt)
+            zbar, wbar = shift_plan(self.plan_z, self.plan_w, self.ocp.dt, self.shift_fraction)
         if not first:
             x0 = x0.copy()
             x0[IPSI] = unwrap_to(x0[IPSI], zbar[0, IPSI])
-            self.solver.shift_duals()  # once per shifted plan, prepared or not
+            if self.shift_fraction >= 0.5:  # the duals move by whole stages only
+                self.solver.shift_duals()  # once per shifted plan, prepared or not
         if prep is None:
             prep = self._linearise(zbar, wbar, x0[:2], s0)
         return prep, first, x0
@@ -401,7 +406,9 @@ class MPCController:
         kind = self.fallbacks.failed(self.plan_z is not None)
         self.events[Event(kind.value)] += 1
         if kind is Fallback.SHIFT:
-            self.plan_z, self.plan_w = shift_plan(self.plan_z, self.plan_w, self.ocp.dt)
+            self.plan_z, self.plan_w = shift_plan(
+                self.plan_z, self.plan_w, self.ocp.dt, self.shift_fraction
+            )
             a, rate = self.plan_w[0, IA], self.plan_w[0, IDD]
         else:
             self._drop_plan()

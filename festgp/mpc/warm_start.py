@@ -1,5 +1,6 @@
-"""The MPC's linearisation point: the previous plan shifted by one stage (real-time iteration,
-Diehl, Bock and Schloeder 2005, sec. 3), or a plan along the path when there is none.
+"""The MPC's linearisation point: the previous plan shifted by one control period (a stage, or
+the fraction of one at a rate above the stage rate; real-time iteration, Diehl, Bock and
+Schloeder 2005, sec. 3), or a plan along the path when there is none.
 
 Plans are (z, w) with z (N+1, NZ) states in the absolute frame (X, Y world, s unwrapped) and
 w (N, NW) inputs (:mod:`festgp.mpc.problem`).
@@ -62,9 +63,29 @@ def path_plan(
     return z, w
 
 
-def shift_plan(z: np.ndarray, w: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """The plan shifted by one stage; the new last state extrapolated over ``dt`` at the old
-    last state's velocities, the new last input repeated."""
+def shift_plan(
+    z: np.ndarray, w: np.ndarray, dt: float, fraction: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The plan shifted by ``fraction`` of a stage (the control period over the stage length,
+    at most one). One stage: the new last state extrapolated over ``dt`` at the old last
+    state's velocities, the new last input repeated. A fraction f < 1 (a control rate above
+    the stage rate): the states linearly interpolated at t_k + f dt along the plan (the last
+    one extrapolated as above over f dt), the inputs (held over a stage) blended by the part of
+    the new stage each covers."""
+    if fraction >= 1.0:
+        return _shift_stage(z, w, dt)
+    f = float(fraction)
+    if not f > 0.0:
+        raise ValueError(f"shift_plan: fraction must be in (0, 1], got {fraction}")
+    znext, wnext = _shift_stage(z, w, f * dt)
+    zs = z.copy()
+    zs[:-1] = (1.0 - f) * z[:-1] + f * z[1:]
+    zs[-1] = znext[-1]
+    ws = (1.0 - f) * w + f * wnext
+    return zs, ws
+
+
+def _shift_stage(z: np.ndarray, w: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     zs = np.vstack([z[1:], z[-1:]])
     last = zs[-1]
     c, s = math.cos(last[IPSI]), math.sin(last[IPSI])

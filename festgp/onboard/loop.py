@@ -29,11 +29,13 @@ import math
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
 from festgp.control.base import Command, Controller, Planner, StateEstimate
 from festgp.onboard.lateral_kf import LateralKFConfig, LateralVelocityKF
+from festgp.onboard.schedule import Trigger
 from festgp.physics.params import Car
 from festgp.track.geometry import Track
 
@@ -55,6 +57,17 @@ class LoopConfig:
     path_end_margin_m: float = 0.5
     use_odometry_velocity: bool = True
     """False: v_y from the lateral-velocity Kalman filter (thesis 4.5) instead of the twist."""
+    trigger: Literal["pose", "fresher", "timer"] = "pose"
+    """What starts a tick (:class:`festgp.onboard.schedule.Trigger`): ``pose``, ``fresher``
+    (pose or IMU), ``timer`` (fixed rate)."""
+    tick_grace: float = 0.25
+    """Periods the fallback tick waits for a pose expected just after it."""
+    tick_min_gap: float = 0.5
+    """Periods after a tick within which a pose does not start another."""
+    imu_fresh_s: float = 0.05
+    """An IMU sample older than this at a tick: the yaw rate comes with the pose instead."""
+    steering_feedback_timeout_s: float = 0.1
+    """The CAN feedback's steering angle is used while this fresh; the topic's otherwise."""
     lateral_kf: LateralKFConfig = field(default_factory=LateralKFConfig)
 
     def __post_init__(self):
@@ -64,6 +77,11 @@ class LoopConfig:
             "safe_decel_mps2": self.safe_decel_mps2 > 0,
             "min_path_points": self.min_path_points >= 2,
             "path_half_width_m": self.path_half_width_m > 0,
+            "trigger": self.trigger in {t.value for t in Trigger},
+            "tick_grace": 0.0 <= self.tick_grace < 1.0,
+            "tick_min_gap": 0.0 <= self.tick_min_gap <= 1.0,
+            "imu_fresh_s": self.imu_fresh_s > 0,
+            "steering_feedback_timeout_s": self.steering_feedback_timeout_s > 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -135,6 +153,7 @@ class ControlLoop:
         self.pose: _Pose | None = None
         self.imu: tuple[float, float, float, float] | None = None  # stamp, r, ax, ay
         self.delta_meas: float | None = None
+        self._steer_can_s: float | None = None  # node time of the last CAN steering angle
         self.delta_cmd = 0.0
         self._last_stamp: dict[str, float] = {}
         self._jump: dict[str, tuple[float, int]] = {}
@@ -208,11 +227,21 @@ class ControlLoop:
         self.imu = (stamp_s, float(yaw_rate_radps), float(ax_mps2), float(ay_mps2))
         return True
 
-    def steering(self, now_s, stamp_s, bicycle_angle_rad) -> bool:
-        """Measured bicycle steering angle (rack feedback through the Ackermann table)."""
-        if not self._fresh("steering", stamp_s, now_s, (bicycle_angle_rad,)):
+    def steering(self, now_s, stamp_s, bicycle_angle_rad, source: str = "topic") -> bool:
+        """Measured bicycle steering angle (rack feedback through the Ackermann table), from
+        the CAN feedback frame (``source="can"``) or the steering topic; the topic's is used
+        only while no CAN angle came for ``steering_feedback_timeout_s``."""
+        topic = "steering" if source == "topic" else f"steering {source}"
+        if not self._fresh(topic, stamp_s, now_s, (bicycle_angle_rad,)):
             return False
+        if source == "topic":
+            last_can = self._steer_can_s
+            if last_can is not None and now_s - last_can <= self.config.steering_feedback_timeout_s:
+                return False  # the CAN feedback is fresher and preferred
+        else:
+            self._steer_can_s = now_s
         self.delta_meas = float(bicycle_angle_rad)
+        self.events[f"steering from {source}"] += 1
         return True
 
     def path(self, xy) -> bool:
@@ -255,7 +284,8 @@ class ControlLoop:
         if p is None:
             return None
         r, ax, ay = p.r, 0.0, 0.0
-        if self.imu is not None:
+        imu_fresh = self.imu is not None and now_s - self.imu[0] <= self.config.imu_fresh_s
+        if imu_fresh:
             _, r, ax, ay = self.imu
         delta_meas = self.delta_meas if self.delta_meas is not None else self.delta_cmd
         return StateEstimate(
@@ -271,7 +301,7 @@ class ControlLoop:
             delta_cmd_rad=self.delta_cmd,
             ax_mps2=ax,
             ay_mps2=ay,
-            yaw_rate_fresh=self.imu is not None,  # v_x comes with the odometry pose
+            yaw_rate_fresh=imu_fresh,  # v_x comes with the odometry pose
         )
 
     def _why_not_drive(self, now_s: float) -> str | None:

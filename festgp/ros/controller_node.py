@@ -16,18 +16,26 @@ out ``/control/diagnostics`` diagnostic_msgs/DiagnosticArray solve time, mode, f
 ======================== =============================== ===========================================
 
 Inputs use the sensor-data QoS (best effort, depth 5); the path is reliable + transient local.
-Commands leave on CAN (:mod:`festgp.can`), at the timer's rate (``rate_hz``, 20 Hz).
+Commands leave on CAN (:mod:`festgp.can`) at ``rate_hz`` (20 Hz). A tick runs when a pose arrives
+(``trigger``: ``pose``; ``fresher``: pose or IMU; ``timer``: a fixed-rate timer), and on a
+deadline timer in between and when the poses stop (:class:`festgp.onboard.schedule.TickScheduler`).
+The measured steering angle comes from the CAN feedback frame (``steering_from_can``), the
+``/vehicle/steering`` topic while no frame comes. In a tick the CAN frame goes out first, then the
+command topic, the CAN feedback (the next tick's steering angle) and the MPC's preparation of its
+next step; plan, markers and diagnostics follow at ``plan_rate_hz`` / ``diagnostics_rate_hz``
+(a new fault at once), in messages built once and updated in place.
 
 Lifecycle: ``configure`` loads the car, builds the MPC and compiles it (seconds, before the car may
 move) and opens the bus; ``activate`` lets commands out; ``deactivate`` sends safe-stop frames;
-``cleanup``/``shutdown`` close the bus. With ``autostart`` the node configures and activates
+``cleanup``/``shutdown`` close the bus and destroy the subscriptions, timer and publishers
+(lifecycle publishers: silent while inactive). With ``autostart`` the node configures and activates
 itself (the CLI's default).
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
+from collections import Counter, deque
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
@@ -37,6 +45,7 @@ from sensor_msgs.msg import Imu, JointState
 from visualization_msgs.msg import MarkerArray
 
 from festgp.can.bus import CanConfig
+from festgp.can.feedback import FeedbackReader
 from festgp.can.output import CommandSender, DriveCommand
 from festgp.errors import InputFileError
 from festgp.factory import GP_CONTROLLERS, MPC_CONTROLLERS, make_controller
@@ -44,6 +53,7 @@ from festgp.logs import topics as T
 from festgp.mpc.config import Delay
 from festgp.onboard import messages as M
 from festgp.onboard.loop import ControlLoop, LoopConfig, TickMode
+from festgp.onboard.schedule import TickScheduler
 from festgp.physics.params import DEFAULT_CAR_FILE, load_car
 from festgp.ros import convert as C
 from festgp.track import load_track
@@ -61,6 +71,9 @@ NODE_PARAMETERS = {
     "mpc_config": "default",
     "delay_mode": Delay.mode,
     "autostart": False,
+    "steering_from_can": True,
+    "plan_rate_hz": 10.0,
+    "diagnostics_rate_hz": 10.0,
 }
 """The node's own parameters and their defaults."""
 CAN_PREFIX = "can_"
@@ -88,7 +101,10 @@ LATCHED = QoSProfile(
 
 class ControllerNode(LifecycleNode):
     """See the module docstring. ``bus_factory(config, can_filters) -> can.BusABC`` replaces
-    ``can.Bus`` for the output (tests: a bus that fails)."""
+    ``can.Bus`` for the output and the feedback reader (tests: a bus that fails)."""
+
+    PROFILE_PARTS = ("feedback", "step", "frame", "command", "prepare", "plan", "diagnostics")
+    """The parts of a tick timed in :attr:`profile_ms` (ms per tick that ran the part)."""
 
     def __init__(self, name: str = "festgp_controller", *, bus_factory=None, **kwargs):
         super().__init__(name, **kwargs)
@@ -96,17 +112,26 @@ class ControllerNode(LifecycleNode):
             self.declare_parameter(key, value)
         self.loop: ControlLoop | None = None
         self.output: CommandSender | None = None
+        self.feedback: FeedbackReader | None = None
+        self.schedule: TickScheduler | None = None
         self._bus_factory = bus_factory
         self._timer = None
         self._subs = []
-        # Timing of the last 100k ticks: compute time, and odometry arrival -> first CAN frame
-        # sent after it (what the car waits for; includes the wait for the timer's phase).
-        self.tick_ms: deque[float] = deque(maxlen=100_000)
-        self.prepare_ms: deque[float] = deque(maxlen=100_000)
-        self.latency_ms: deque[float] = deque(maxlen=100_000)
-        self.period_ms: deque[float] = deque(maxlen=100_000)
+        self._pubs = []
+        # Timing of the last 100k ticks: tick (compute, without the preparation), compute ->
+        # CAN frame, odometry arrival -> the first CAN frame sent after it, tick spacing, and
+        # the tick's parts.
+        n = 100_000
+        self.tick_ms: deque[float] = deque(maxlen=n)
+        self.prepare_ms: deque[float] = deque(maxlen=n)
+        self.compute_ms: deque[float] = deque(maxlen=n)
+        self.latency_ms: deque[float] = deque(maxlen=n)
+        self.period_ms: deque[float] = deque(maxlen=n)
+        self.profile_ms = {part: deque(maxlen=n) for part in self.PROFILE_PARTS}
+        self.triggers: Counter = Counter()  # what started the ticks
         self._odom_arrival: float | None = None
         self._last_tick: float | None = None
+        self._ticks = 0
         self.last_output = None
 
     def p(self, name: str):
@@ -124,6 +149,9 @@ class ControllerNode(LifecycleNode):
         can_values["send_rate_hz"] = 2.0 * loop.rate_hz
         can_values["safe_stop_decel_mps2"] = loop.safe_decel_mps2
         can = build_flat(CanConfig, can_values, source, NodeParameterError, where=CAN_PREFIX)
+        for key in ("plan_rate_hz", "diagnostics_rate_hz"):
+            if not float(self.p(key)) > 0:
+                raise NodeParameterError(source, "must be positive", key)
         return loop, can
 
     def now_s(self) -> float:
@@ -135,6 +163,7 @@ class ControllerNode(LifecycleNode):
             self._build()
         except Exception as exc:  # a bad parameter or file: refuse to configure, say why
             self.get_logger().error(f"configure failed: {type(exc).__name__}: {exc}")
+            self._teardown()
             return TransitionCallbackReturn.FAILURE
         return TransitionCallbackReturn.SUCCESS
 
@@ -142,11 +171,18 @@ class ControllerNode(LifecycleNode):
         t0 = time.perf_counter()
         car = load_car(self.p("car_file") or DEFAULT_CAR_FILE)
         rate = float(self.p("rate_hz"))
-        ctrl = self._controller(car, rate)
         cfg, can_cfg = self.configs()
+        ctrl = self._controller(car, rate)
         track = load_track(self.p("track")) if self.p("track") else None
         self.loop = ControlLoop(ctrl, car, cfg, track=track)
+        self.schedule = TickScheduler(1.0 / rate, cfg.trigger, cfg.tick_grace, cfg.tick_min_gap)
         self.output = CommandSender(can_cfg, car, bus_factory=self._bus_factory)
+        if self.p("steering_from_can"):
+            self.feedback = FeedbackReader(can_cfg, car, bus_factory=self._bus_factory)
+        self._every = {
+            key: max(round(rate / float(self.p(f"{key}_rate_hz"))), 1)
+            for key in ("plan", "diagnostics")
+        }
         sensor = qos_profile_sensor_data
         self._subs = [
             self.create_subscription(Odometry, T.SLAM_ODOM, self._on_odom, sensor),
@@ -154,13 +190,18 @@ class ControllerNode(LifecycleNode):
             self.create_subscription(JointState, T.STEERING, self._on_steering, sensor),
             self.create_subscription(Path, PATH_TOPIC, self._on_path, LATCHED),
         ]
-        self.pub_plan = self.create_publisher(Path, PLAN_TOPIC, 5)
-        self.pub_markers = self.create_publisher(MarkerArray, MARKER_TOPIC, 5)
-        self.pub_command = self.create_publisher(JointState, T.COMMAND, 10)
-        self.pub_diag = self.create_publisher(DiagnosticArray, T.DIAGNOSTICS, 10)
+        pub = self.create_lifecycle_publisher
+        self.pub_plan = pub(Path, PLAN_TOPIC, 5)
+        self.pub_markers = pub(MarkerArray, MARKER_TOPIC, 5)
+        self.pub_command = pub(JointState, T.COMMAND, 10)
+        self.pub_diag = pub(DiagnosticArray, T.DIAGNOSTICS, 10)
+        self._pubs = [self.pub_plan, self.pub_markers, self.pub_command, self.pub_diag]
+        self._command_msg = C.joint_state(C.time_msg(0.0), T.COMMAND_FIELDS, (0.0,) * 4)
+        self._plan_msgs = C.PlanMessages()
         self._timer = self.create_timer(1.0 / rate, self._on_timer)
         self.get_logger().info(
-            f"configured {ctrl.name} at {rate:g} Hz in {time.perf_counter() - t0:.1f} s "
+            f"configured {ctrl.name} at {rate:g} Hz, tick on {cfg.trigger}, in "
+            f"{time.perf_counter() - t0:.1f} s "
             f"(track: {track.name if track else 'from ' + PATH_TOPIC})"
         )
 
@@ -180,6 +221,7 @@ class ControllerNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.loop.activate()
+        self.schedule.reset()
         self.get_logger().info("active: commands enabled")
         return super().on_activate(state)
 
@@ -211,40 +253,83 @@ class ControllerNode(LifecycleNode):
         for sub in self._subs:
             self.destroy_subscription(sub)
         self._subs = []
+        for pub in self._pubs:
+            self.destroy_lifecycle_publisher(pub)
+        self._pubs = []
         if self.output is not None:
             self.output.close()
             self.output = None
+        if self.feedback is not None:
+            self.feedback.close()
+            self.feedback = None
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg) -> None:
+        if self.loop is None:
+            return
         now = self.now_s()
-        if self.loop.odometry(now, *M.odometry_values(msg)):
-            self.output.mark_state(now)
-            if self._odom_arrival is None:
-                self._odom_arrival = time.perf_counter()
+        arrival = time.perf_counter()
+        if not self.loop.odometry(now, *M.odometry_values(msg)):
+            return
+        self.output.mark_state(now)
+        if self._odom_arrival is None:
+            self._odom_arrival = arrival
+        if self.schedule.on_pose(now):
+            self._tick(now, arrival, "pose")
+        else:
+            self._arm_timer(now)  # the expected next pose moved the deadline
 
     def _on_imu(self, msg) -> None:
-        self.loop.imu_sample(self.now_s(), *M.imu_values(msg))
+        if self.loop is None:
+            return
+        now = self.now_s()
+        t0 = time.perf_counter()
+        if self.loop.imu_sample(now, *M.imu_values(msg)) and self.schedule.on_imu(now):
+            self._tick(now, t0, "imu")
 
     def _on_steering(self, msg) -> None:
-        self.loop.steering(self.now_s(), *M.steering_angle(msg))
+        if self.loop is not None:
+            self.loop.steering(self.now_s(), *M.steering_angle(msg))
 
     def _on_path(self, msg) -> None:
+        if self.loop is None:
+            return
         if not self.loop.path(M.path_points(msg)):
             why = self.loop.last_path_error or "too few or non-finite points"
             self.get_logger().warning(f"path rejected ({len(msg.poses)} poses): {why}")
 
-    # ------------------------------------------------------------------ the timer
+    # ------------------------------------------------------------------ the tick
     def _on_timer(self) -> None:
         t0 = time.perf_counter()
+        now = self.now_s()
+        if not self.schedule.event_driven or self.schedule.due(now):
+            self._tick(now, t0, "timer")
+        else:
+            self._arm_timer(now)
+
+    def _arm_timer(self, now: float) -> None:
+        """Event-driven: the timer fires at the scheduler's fallback deadline."""
+        if self._timer is None or not self.schedule.event_driven:
+            return
+        self._timer.timer_period_ns = int(self.schedule.wait_s(now) * 1e9)
+        self._timer.reset()
+
+    def _tick(self, now: float, t0: float, trigger: str) -> None:
+        """One control tick started at ``t0`` (perf_counter): CAN frame first, the rest after."""
         if self._last_tick is not None:
             self.period_ms.append((t0 - self._last_tick) * 1e3)
         self._last_tick = t0
-        now = self.now_s()
+        self.schedule.ticked(now)
+        self._arm_timer(now)
+        prof = self.profile_ms
         out = self.loop.tick(now)
         self.last_output = out
+        t2 = time.perf_counter()
         if out.mode == TickMode.IDLE:
+            self._poll_feedback(now)
             return
+        self.triggers[trigger] += 1
+        prof["step"].append((t2 - t0) * 1e3)
         if out.mode == TickMode.DRIVE:
             cmd = DriveCommand(
                 out.accel_mps2, out.target_speed_mps, out.delta_cmd_rad, out.steer_rate_radps
@@ -252,8 +337,11 @@ class ControllerNode(LifecycleNode):
             self.output.send(cmd, now)
         else:
             self.output.safe_stop(now, out.fault or "safe")
+        t3 = time.perf_counter()
+        prof["frame"].append((t3 - t2) * 1e3)
+        self.compute_ms.append((t3 - t0) * 1e3)
         if self._odom_arrival is not None:
-            self.latency_ms.append((time.perf_counter() - self._odom_arrival) * 1e3)
+            self.latency_ms.append((t3 - self._odom_arrival) * 1e3)
             self._odom_arrival = None
         self.output.tick(now)
         self.output.send_status(
@@ -263,18 +351,46 @@ class ControllerNode(LifecycleNode):
             self.get_logger().warning(f"safe stop: {out.fault}")
         elif out.new_fault:
             self.get_logger().info(f"driving again (was: {out.info.get('recovered_from')})")
-        stamp = C.time_msg(now)
+        msg = self._command_msg
+        C.set_time(msg.header.stamp, now)
         rack = self.output.rack_map.rack_m(out.delta_cmd_rad)
-        self.pub_command.publish(
-            C.joint_state(
-                stamp,
-                T.COMMAND_FIELDS,
-                (out.accel_mps2, out.steer_rate_radps, out.delta_cmd_rad, rack),
-            )
-        )
+        msg.position = [out.accel_mps2, out.steer_rate_radps, out.delta_cmd_rad, float(rack)]
+        self.pub_command.publish(msg)
+        t4 = time.perf_counter()
+        prof["command"].append((t4 - t3) * 1e3)
+        if self._poll_feedback(now):  # off the critical path: the next tick's steering angle
+            t5 = time.perf_counter()
+            prof["feedback"].append((t5 - t4) * 1e3)
+            t4 = t5
+        if out.mode == TickMode.DRIVE:
+            # RTI preparation of the next tick, after the command is out (not in tick_ms)
+            self.prepare_ms.append(self.loop.prepare())
+        t5 = time.perf_counter()
+        prof["prepare"].append((t5 - t4) * 1e3)
+        self._ticks += 1
         if out.plan_xy is not None and out.mode == TickMode.DRIVE:
-            self.pub_plan.publish(C.path_msg(out.plan_xy, stamp))
-            self.pub_markers.publish(C.plan_markers(out.plan_xy, stamp))
+            if self._ticks % self._every["plan"] == 0:
+                path, markers = self._plan_msgs.update(out.plan_xy, now)
+                self.pub_plan.publish(path)
+                self.pub_markers.publish(markers)
+                prof["plan"].append((time.perf_counter() - t5) * 1e3)
+        t6 = time.perf_counter()
+        if out.new_fault or self._ticks % self._every["diagnostics"] == 0:
+            self._publish_diagnostics(out, now, (t4 - t0))
+            prof["diagnostics"].append((time.perf_counter() - t6) * 1e3)
+        self.tick_ms.append((time.perf_counter() - t0 - (t5 - t4)) * 1e3)
+
+    def _poll_feedback(self, now: float) -> bool:
+        """The CAN feedback frames waiting: the newest steering angle into the loop. False
+        without a reader."""
+        if self.feedback is None:
+            return False
+        fb = self.feedback.poll(now)
+        if fb is not None:
+            self.loop.steering(now, fb.time_s, fb.steer_rad, source="can")
+        return True
+
+    def _publish_diagnostics(self, out, now: float, tick_s: float) -> None:
         level = (
             0
             if out.mode == TickMode.DRIVE and not out.info.get("fallback")
@@ -284,7 +400,7 @@ class ControllerNode(LifecycleNode):
             "mode": out.mode,
             "fault": out.fault or "",
             "solve_time_s": out.solve_ms * 1e-3,
-            "tick_time_s": (time.perf_counter() - t0),
+            "tick_time_s": tick_s,
             "fallbacks": self.loop.events.get("controller fallback", 0),
             "safe_ticks": sum(v for k, v in self.loop.events.items() if k.startswith("safe:")),
         }
@@ -292,10 +408,7 @@ class ControllerNode(LifecycleNode):
             if key in out.info:
                 values[key] = float(out.info[key])
         values.update(self.output.stats)
+        stamp = C.time_msg(now)
         self.pub_diag.publish(
             C.diagnostics_msg(stamp, "festgp controller", level, out.fault or "ok", values)
         )
-        self.tick_ms.append((time.perf_counter() - t0) * 1e3)
-        if out.mode == TickMode.DRIVE:
-            # RTI preparation of the next tick, after the command is out (not in tick_ms)
-            self.prepare_ms.append(self.loop.prepare())

@@ -22,6 +22,47 @@ def time_msg(t_s: float) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+def set_time(stamp: Time, t_s: float) -> Time:
+    """``stamp`` (a message's Time field) set to ``t_s`` in place."""
+    ns = max(round(float(t_s) * 1e9), 0)
+    stamp.sec, stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+    return stamp
+
+
+class PlanMessages:
+    """The plan's Path and MarkerArray, built once and updated in place (a new plan of the same
+    length allocates no message)."""
+
+    def __init__(self, frame: str = T.MAP_FRAME):
+        self.frame = frame
+        self.path: Path | None = None
+        self.markers: MarkerArray | None = None
+
+    def update(self, xy, t_s: float) -> tuple[Path, MarkerArray]:
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        if self.path is None or len(self.path.poses) != len(xy):
+            stamp = time_msg(t_s)
+            self.path = path_msg(xy, stamp, self.frame)
+            self.markers = plan_markers(xy, stamp, self.frame)
+            return self.path, self.markers
+        set_time(self.path.header.stamp, t_s)
+        marker = self.markers.markers[0]
+        set_time(marker.header.stamp, t_s)
+        d = np.diff(xy, axis=0)
+        yaw = np.arctan2(d[:, 1], d[:, 0])
+        yaw = np.append(yaw, yaw[-1] if len(yaw) else 0.0)
+        half = 0.5 * yaw
+        qz, qw = np.sin(half).tolist(), np.cos(half).tolist()
+        xs, ys = xy[:, 0].tolist(), xy[:, 1].tolist()
+        for i, (ps, pt) in enumerate(zip(self.path.poses, marker.points, strict=True)):
+            ps.header.stamp = self.path.header.stamp
+            pos, o = ps.pose.position, ps.pose.orientation
+            pos.x, pos.y = xs[i], ys[i]
+            o.z, o.w = qz[i], qw[i]
+            pt.x, pt.y = xs[i], ys[i]
+        return self.path, self.markers
+
+
 def path_msg(xy, stamp: Time, frame: str = T.MAP_FRAME) -> Path:
     """nav_msgs/Path through (N, 2) points, headings along the polyline."""
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)

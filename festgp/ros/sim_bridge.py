@@ -6,7 +6,9 @@ per callback (catching up when a callback was late). Each measurement is publish
 *arrives* (SLAM its latency after its stamp, as on the car) with its *validity* time as the stamp,
 on the run-log topics (:mod:`festgp.logs.topics`): ``/slam/odom``, ``/imu/data``,
 ``/vehicle/steering``, ``/vehicle/wheel_speeds``, and ``/ground_truth/odom``. The centre line goes
-out once on ``/planning/centerline`` (latched) unless ``publish_path`` is false.
+out once on ``/planning/centerline`` (latched) unless ``publish_path`` is false. Each rack sample
+also goes out on CAN as the car's ``FEST18_Feedback`` frame (with the last wheel speeds) unless
+``send_feedback`` is false.
 
 Commands come from CAN (``FESTGP_Command`` frames on ``can_interface``/``can_channel``), as the
 car's ECU gets them: acceleration and rack position, decoded and checked (checksum, ranges).
@@ -30,7 +32,15 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu, JointState
 
 from festgp.can.bus import CanConfig, ManagedBus
-from festgp.can.codec import COMMAND_MESSAGE, CanFrameError, Mode, decode, load_dbc
+from festgp.can.codec import (
+    COMMAND_MESSAGE,
+    CanFrameError,
+    FeedbackFrame,
+    Mode,
+    decode,
+    encode_feedback,
+    load_dbc,
+)
 from festgp.can.rack import RackMap
 from festgp.factory import make_plant
 from festgp.logs import topics as T
@@ -53,6 +63,7 @@ BRIDGE_PARAMETERS = {
     "can_channel": CanConfig.channel,
     "command_timeout_s": 0.5,
     "publish_path": True,
+    "send_feedback": True,
 }
 
 
@@ -85,6 +96,9 @@ class SimBridgeNode(Node):
         self.max_abs_e_m = 0.0
         self.dbc = load_dbc()
         self._command_id = self.dbc.get_message_by_name(COMMAND_MESSAGE).frame_id
+        self.send_feedback = bool(p("send_feedback"))
+        self._feedback_counter = 0
+        self._wheels = (0.0, 0.0, 0.0, 0.0)  # the last wheel speeds (rad/s) for the frame
         self.bus = ManagedBus(
             CanConfig(interface=p("can_interface"), channel=p("can_channel")),
             name="sim CAN",
@@ -191,10 +205,26 @@ class SimBridgeNode(Node):
                 self.pub["imu"].publish(C.imu_msg(stamp, *v))
             elif m.kind == "rack":
                 self.pub["rack"].publish(C.joint_state(stamp, T.STEERING_JOINTS, v))
+                if self.send_feedback:
+                    self._send_feedback(float(v[0]))
             elif m.kind == "wheels":
                 self.pub["wheels"].publish(C.joint_state(stamp, T.WHEEL_NAMES, v))
+                self._wheels = tuple(float(w) for w in v)
         b = self.body
         self.pub["gt"].publish(C.odometry_msg(C.time_msg(self.t_origin + self.sim_t), *b))
+
+    def _send_feedback(self, rack_m: float) -> None:
+        """The car's ``FEST18_Feedback`` frame: the rack sample and the last wheel speeds."""
+        try:
+            encoded = encode_feedback(
+                FeedbackFrame(rack_m, self._wheels), self._feedback_counter, self.dbc
+            )
+        except CanFrameError:
+            self.frames["feedback_unencodable"] = self.frames.get("feedback_unencodable", 0) + 1
+            return
+        self._feedback_counter = (self._feedback_counter + 1) % 16
+        if self.bus.send(encoded.message, self.now_s()):
+            self.frames["feedback_sent"] = self.frames.get("feedback_sent", 0) + 1
 
     def _publish_status(self) -> None:
         s = self.metrics.summary()
