@@ -36,6 +36,20 @@ app = typer.Typer(
 )
 
 CAR_OPTION = typer.Option(None, "--car", help="vehicle parameter YAML (default: data/fest18)")
+MAP_OPTION = typer.Option(
+    None, "--map", help="log map YAML for logs festgp did not write (festgp logs inspect --out)"
+)
+
+
+def _logmap(path: Path | None):
+    """The checked log map of ``--map`` (None: festgp's own layout)."""
+    if path is None:
+        return None
+    from festgp.cli_checks import existing
+    from festgp.logs.logmap import load_logmap
+
+    existing("--map", path)
+    return load_logmap(path)
 
 
 @app.command()
@@ -89,7 +103,10 @@ def sim(
         "pure-pursuit", help="pure-pursuit | stanley | mpc | mpc-ipopt | linear-mpc"
     ),
     laps: int = typer.Option(2, min=1, help="laps to drive"),
-    plant: str = typer.Option("fest18_real", help="plant YAML (file or name in data/plants)"),
+    plant: str = typer.Option(
+        "fest18_real",
+        help="plant YAML (file or name in data/plants), module:factory or a festgp.plants entry",
+    ),
     out: Path = typer.Option(Path("out/sim"), help="output folder (bag/, summary.json, run.png)"),
     seed: int = typer.Option(0, help="sensor-noise seed"),
     caution: float = typer.Option(None, help="speed caution factor of the baselines (0..1)"),
@@ -161,9 +178,11 @@ def validate(
     bag: Path = typer.Option(..., help="bag folder of a run"),
     out: Path = typer.Option(None, help="report folder (default: BAG/../validation)"),
     car: Path = CAR_OPTION,
+    log_map: Path = MAP_OPTION,
 ) -> None:
     """Model validation: kinematic and dynamic models against a logged run (0.5/1/2 s RMSE)."""
     chk.check_validate(bag, out or bag.parent / "validation", car)
+    logmap = _logmap(log_map)
     from festgp.logs.bag import recorder_status
     from festgp.outputs import output_dir
     from festgp.physics.params import DEFAULT_CAR_FILE, load_car
@@ -176,7 +195,7 @@ def validate(
             fg=typer.colors.YELLOW,
             err=True,
         )
-    report = validate_bag(bag, load_car(car or DEFAULT_CAR_FILE).params)
+    report = validate_bag(bag, load_car(car or DEFAULT_CAR_FILE).params, logmap=logmap)
     folder = out or bag.parent / "validation"
     with output_dir(folder, inputs=(bag,), merge=True) as work:  # in place when all is written
         report.to_json(work / "validation.json")
@@ -241,11 +260,17 @@ def fit(
     reference: str = typer.Option(
         "slam", help="velocities fitted: slam | smoothed (SLAM + IMU, offline) | ground_truth"
     ),
+    log_map: Path = MAP_OPTION,
+    limits: bool = typer.Option(
+        True, help="also identify the grip and the steering/drivetrain delays (with sigma)"
+    ),
 ) -> None:
-    """Fit I_z, tyre stiffnesses and the steering offset/gain to logged laps (gradient descent)."""
+    """Fit I_z, tyre stiffnesses and the steering offset/gain to logged laps (gradient descent);
+    then identify the grip and the delays, or report them "not identified" (prior kept)."""
     chk.check_fit(
         bags=bag, out=out, car=car, horizon_s=horizon_s, adam_steps=adam_steps, reference=reference
     )
+    logmap = _logmap(log_map)
     from rich.progress import Progress
 
     from festgp.outputs import output_file
@@ -260,6 +285,8 @@ def fit(
             horizon_s=horizon_s,
             reference=reference,
             options=FitOptions(adam_steps=adam_steps),
+            logmap=logmap,
+            limits=limits,
             progress=lambda step, tr, va: bar.update(
                 task, completed=step, description=f"fit: train {tr:.4g} val {va:.4g}"
             ),
@@ -289,8 +316,12 @@ def gp_train(
     features: str = typer.Option(
         "vx,vy,r,delta,a", help="GP inputs, comma-separated (also: ddelta)"
     ),
+    outputs: str = typer.Option(
+        "dvy,dr", help="GP outputs, comma-separated (also: dvx, the v_x residual)"
+    ),
+    log_map: Path = MAP_OPTION,
 ) -> None:
-    """Train the GP residual of the v_y and r dynamics on logged laps."""
+    """Train the GP residual of the v_y and r (and, with --outputs, v_x) dynamics on logged laps."""
     chk.check_gp_train(
         bags=bag,
         out=out,
@@ -301,7 +332,9 @@ def gp_train(
         rate=rate,
         step=step,
         features=features,
+        outputs=outputs,
     )
+    logmap = _logmap(log_map)
     from rich.progress import Progress
 
     from festgp.gp import TrainConfig, save_gp
@@ -309,7 +342,9 @@ def gp_train(
     from festgp.outputs import output_file
     from festgp.physics.params import DEFAULT_CAR_FILE
 
-    data = TrainingData(reference, rate, step, chk.feature_names(features))
+    data = TrainingData(
+        reference, rate, step, chk.feature_names(features), outputs=chk.feature_names(outputs)
+    )
     with Progress(transient=True) as bar:
         task = bar.add_task("GP training", total=steps)
         res, report = train_from_logs(
@@ -318,12 +353,104 @@ def gp_train(
             data,
             TrainConfig(n_inducing=inducing, steps=steps),
             progress=lambda k, *a: bar.update(task, completed=k),
+            logmap=logmap,
         )
     pairs = report.pairs
     typer.echo(f"{len(pairs)} training pairs from {len(bag)} log(s); dropped {pairs.dropped}")
     with output_file(out, inputs=bag) as tmp:
         save_gp(tmp, res.predictor, res.metadata())
     typer.echo(f"written {out}")
+
+
+logs_app = typer.Typer(
+    help="Logs festgp did not write: what they hold and the map that reads them.",
+    no_args_is_help=True,
+)
+app.add_typer(logs_app, name="logs")
+LOG_ARGUMENT = typer.Argument(
+    ..., help="the log: rosbag2 folder, .mcap, .db3, ROS 1 .bag, .csv or .parquet"
+)
+
+
+@logs_app.command("inspect")
+def logs_inspect(
+    bag: Path = LOG_ARGUMENT,
+    msg_dir: Path = typer.Option(None, help="folder of .msg files of non-standard types"),
+    out: Path = typer.Option(None, help="write the proposed log map here (YAML)"),
+) -> None:
+    """Topics, types, rates, durations and time gaps, and a log map for what it recognises."""
+    chk.existing("BAG", bag, kind="any")
+    chk.existing("--msg-dir", msg_dir, kind="dir")
+    if out is not None:
+        chk.output("--out", out, kind="file", inputs=[bag])
+    from festgp.logs.inspect import inspect_log
+    from festgp.logs.logmap import to_yaml
+    from festgp.outputs import output_file
+
+    res = inspect_log(bag, None if msg_dir is None else msg_dir.resolve())
+    typer.echo(res.table())
+    text = to_yaml(res.proposed)
+    if out is None:
+        typer.echo("\n" + text, nl=False)
+        return
+    with output_file(out, inputs=[bag]) as tmp:
+        tmp.write_text(text)
+    typer.echo(f"written {out}")
+
+
+@logs_app.command("check")
+def logs_check(
+    bag: Path = LOG_ARGUMENT,
+    log_map: Path = MAP_OPTION,
+    rate: float = typer.Option(20.0, help="grid the log is read on (Hz)"),
+) -> None:
+    """Which channels the log has and what festgp can learn from it (fit parameters, GP)."""
+    chk.existing("BAG", bag, kind="any")
+    chk.number("--rate", rate, lo=0.0, lo_open=True, unit="Hz")
+    from festgp.logs.inspect import check_log
+    from festgp.logs.logmap import default_map
+
+    report = check_log(bag, _logmap(log_map) or default_map(), rate)
+    typer.echo(report.table())
+
+
+@app.command()
+def learn(
+    plant: str = typer.Option("fest18_real", help="plant YAML, module:factory or entry point"),
+    track: str = typer.Option("festgp-trackdrive", help="built-in name or track file"),
+    out: Path = typer.Option(Path("out/learn"), help="output folder (bags, summary.json, plot)"),
+    laps_max: int = typer.Option(8, min=1, help="lap budget of the exploration"),
+    race_laps: int = typer.Option(3, min=1, help="race laps on the learned car"),
+    seed: int = typer.Option(0, help="sensor-noise seed"),
+) -> None:
+    """Explore lap by lap (grip raised as far as the logs support it), then race the learned car."""
+    chk.output("--out", out)
+    from festgp.exploration import ExploreOptions
+    from festgp.exploration import learn as run_learn
+
+    def lap(r) -> None:
+        ident = f"{r.friction_scale:.3f} +- {r.friction_sigma:.3f}" if r.identified else "no"
+        t = "-" if r.lap_time_s is None else f"{r.lap_time_s:.2f}"
+        note = f"grip used {r.grip_used:.3f}, identified {ident}, lap {t} s, cones {r.cones}"
+        typer.echo(f"lap {r.lap}: {note} {r.incident}")
+
+    options = ExploreOptions(max_laps=laps_max)
+    s = run_learn(track, plant, out, options=options, race_laps=race_laps, seed=seed, progress=lap)
+    typer.echo(f"{'lap':>4} {'grip used':>9} {'identified':>16} {'lap s':>7} {'cones':>5}")
+    for r in s["laps"]:
+        ident = f"{r['friction_scale']:.3f}+-{r['friction_sigma']:.3f}" if r["identified"] else "no"
+        t = "-" if r["lap_time_s"] is None else f"{r['lap_time_s']:.2f}"
+        typer.echo(f"{r['lap']:>4} {r['grip_used']:9.3f} {ident:>16} {t:>7} {r['cones']:>5}")
+    race = s["race"]
+    for i, t in enumerate(race["lap_times_s"]):
+        typer.echo(f"race {i:>2} {race['grip_used']:9.3f} {'':>16} {t:7.2f} {race['cones_hit']:>5}")
+    flying = race["flying_lap_s"]
+    typer.echo(
+        f"{s['laps_needed']} exploration laps ({s['stop']}); race: {race['cones_hit']} cones, "
+        f"flying lap {flying if flying is None else round(flying, 2)} s, "
+        f"plant QSS {race['qss_lap_time_s']:.2f} s"
+    )
+    typer.echo(f"written {out}/summary.json, {out}/learn.png, {out}/explore, {out}/race")
 
 
 @app.command()

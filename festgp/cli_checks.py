@@ -316,9 +316,10 @@ def check_gp_train(
     rate: float,
     step: float,
     features: str,
+    outputs: str = "dvy,dr",
 ) -> None:
     """``festgp gp train``: distinct bags, a known reference, a positive grid rate and pair step,
-    feature names known and each once, an output file (not a folder)."""
+    feature and output names known and each once, an output file (not a folder)."""
     from festgp.gp import FeatureSet
 
     bags_ = list(bags)
@@ -334,6 +335,10 @@ def check_gp_train(
         FeatureSet(names=feature_names(features))
     except FestgpError as exc:
         raise OptionError("--features", str(exc)) from None
+    try:
+        FeatureSet(outputs=feature_names(outputs))
+    except FestgpError as exc:
+        raise OptionError("--outputs", str(exc)) from None
     output("--out", out, kind="file", inputs=bags_)
     _car("--car", car)
 

@@ -94,6 +94,40 @@ def _short_bag(path: Path) -> Path:
     return path
 
 
+def _impossible_tracks(folder: Path) -> None:
+    """fssim cone files no lane fits: a figure-8, swapped sides, a lane narrower than the car."""
+    from test_cone_map import figure_eight, pinched  # lazy: the cone-map test's generators
+
+    from festgp.track import builtin_track  # lazy: as the other fixtures import the track layer
+
+    def write(name, left, right, pose):
+        doc = {"cones_left": np.asarray(left).tolist(), "cones_right": np.asarray(right).tolist()}
+        (folder / name).write_text(yaml.safe_dump({**doc, "starting_pose_front_wing": list(pose)}))
+
+    write("figure8.yaml", *figure_eight())
+    t = builtin_track("festgp-trackdrive")
+    write("swapped.yaml", t.cones_right, t.cones_left, t.start_pose)
+    write("narrow.yaml", *pinched(t, 95.0, 125.0, 1.1), t.start_pose)
+
+
+def _log_maps(folder: Path) -> None:
+    """Log maps (festgp's own layout, one entry broken) for the --map rows."""
+    from festgp.logs.logmap import default_map, to_dict
+
+    def write(name: str, channel: str, **entry) -> None:
+        doc = to_dict(default_map())
+        if entry:
+            doc["channels"][channel].update(entry)
+        else:
+            del doc["channels"][channel]
+        (folder / name).write_text(yaml.safe_dump(doc))
+
+    write("map_missing.yaml", "slam.vx")
+    write("map_unit.yaml", "slam.vx", unit="deg")
+    write("map_topic.yaml", "imu.r", topic="/imu/nope")
+    write("map_field.yaml", "imu.r", field="angular_velocity.q")
+
+
 @pytest.fixture(scope="session")
 def files(tmp_path_factory) -> Path:
     """Bags and bad files; nothing a row runs may write here."""
@@ -124,6 +158,12 @@ def files(tmp_path_factory) -> Path:
         path.write_text(re.sub(r"'(\d\.\d+e\d)'", r"\1", path.read_text()))
     _plant_yaml(d, "negnoise.yaml", "sensors", "slam", "position_noise_m", -0.03)
     _plant_yaml(d, "neglag.yaml", "effects", "drivetrain", "time_constant_s", -0.01)
+    (d / "road0.yaml").write_text(f"car: {DEFAULT_CAR_FILE}\neffects: {{road_friction_scale: 0}}\n")
+    ident = yaml.safe_load(DEFAULT_CAR_FILE.read_text())
+    bad = {"value": 0.7, "sigma": -0.1, "unit": "-", "identified": True, "source": "test"}
+    ident["identification"] = {"friction_scale": bad}
+    (d / "identneg.yaml").write_text(yaml.safe_dump(ident))
+    (d / "model_gone.yaml").write_text(f"car: {DEFAULT_CAR_FILE}\nmodel: festgp_no_such:make\n")
     (d / "delay.yaml").write_text("delay: {mode: sometimes}\n")
     (d / "random.npz").write_bytes(np.random.default_rng(1).bytes(2000))
     _gp_file(d / "gp_ok.npz")
@@ -134,6 +174,8 @@ def files(tmp_path_factory) -> Path:
     _gp_file(d / "gp_m.npz", lambda a, m: m.update(n_inducing=7))
     (d / "afile").write_text("a file, not a folder\n")
     (d / "folder").mkdir()
+    _log_maps(d)
+    _impossible_tracks(d)
     return d
 
 
@@ -310,6 +352,11 @@ CASES = [
         cli(*GP, "--features", "vx,speed"),
         r"--features: unknown GP features \['speed'\]; choose from",
     ),
+    Case(
+        "gp-outputs-unknown",
+        cli(*GP, "--outputs", "dvx,dpsi"),
+        r"--outputs: unknown GP outputs \['dpsi'\]; choose from \['dr', 'dvx', 'dvy'\]",
+    ),
     Case("gp-step-negative", cli(*GP, "--step", "-1"), r"--step: expected a value > 0 s, got -1"),
     Case(
         "gp-inducing-0",
@@ -401,6 +448,39 @@ CASES = [
         "plant-negative-lag",
         cli(*SIM, "--plant", "{files}/neglag.yaml"),
         r"neglag\.yaml: field 'effects\.drivetrain\.time_constant_s': must be >= 0",
+    ),
+    Case(
+        "learn-plant-negative-noise",
+        cli("learn", "--plant", "{files}/negnoise.yaml", "--out", "{tmp}/learn"),
+        r"negnoise\.yaml: field 'sensors\.slam\.position_noise_m': must be >= 0, got -0\.03",
+    ),
+    Case(
+        "learn-plant-factory-missing",
+        cli("learn", "--plant", "festgp_no_such:make", "--out", "{tmp}/learn"),
+        r"plant factory 'festgp_no_such:make': cannot import module 'festgp_no_such'",
+    ),
+    # -- plants from outside festgp (docs/plants.md): the factory named in the one error line
+    Case(
+        "plant-factory-not-importable",
+        cli(*SIM, "--plant", "festgp_no_such:make"),
+        r"plant factory 'festgp_no_such:make': cannot import module 'festgp_no_such' "
+        r"\(ModuleNotFoundError",
+    ),
+    Case(
+        "plant-factory-missing",
+        cli(*SIM, "--plant", "festgp.factory:no_such_plant"),
+        r"plant factory 'festgp\.factory:no_such_plant': module 'festgp\.factory' has no",
+    ),
+    Case(
+        "plant-factory-not-a-plant",
+        cli(*SIM, "--plant", "festgp.sim.config:ideal"),
+        r"plant factory 'festgp\.sim\.config:ideal': returned a PlantConfig without the plant "
+        r"protocol's members: car",
+    ),
+    Case(
+        "plant-file-model-not-importable",
+        cli(*SIM, "--plant", "{files}/model_gone.yaml"),
+        r"model_gone\.yaml: field 'model': plant factory 'festgp_no_such:make': cannot import",
     ),
     Case(
         "caution-5",
@@ -550,9 +630,61 @@ CASES = [
         r"cog5\.yaml: field 'chassis\.cog_height'",
     ),
     Case(
+        "track-figure-8",
+        cli("laptime", "--track", "{files}/figure8.yaml"),
+        r"figure8\.yaml: field 'cones_left, cones_right': .*s = [\d.]+ m, \(x, y\) = "
+        r"\(-?[\d.]+, -?[\d.]+\) m.*(crosses itself|figure-8)",
+    ),
+    Case(
+        "track-swapped-sides",
+        cli("laptime", "--track", "{files}/swapped.yaml"),
+        r"swapped\.yaml: field 'cones_left, cones_right': yellow cones on the left of the "
+        r"driving direction from s = [\d.]+ m, \(x, y\) = ",
+    ),
+    Case(
+        "track-narrower-than-the-car",
+        cli("laptime", "--track", "{files}/narrow.yaml"),
+        r"narrow\.yaml: field 'cones_left, cones_right': the lane is 1\.\d+ m wide at "
+        r"s = [\d.]+ m, .*narrower than the car",
+    ),
+    Case(
         "unknown-track",
         cli(*SIM, "--track", "{files}/nope.yaml"),
         r"nope\.yaml: no such file, and not a built-in track name",
+    ),
+    # -- log maps (festgp logs, --map)
+    Case(
+        "logs-check-map-missing-channel",
+        cli("logs", "check", "{bag}", "--map", "{files}/map_missing.yaml"),
+        r"map_missing\.yaml: field 'channels\.slam\.vx': required channel missing",
+    ),
+    Case(
+        "fit-map-unconvertible-unit",
+        cli(*FIT, "--map", "{files}/map_unit.yaml"),
+        r"map_unit\.yaml: field 'channels\.slam\.vx\.unit': cannot convert 'deg' \(a unit of "
+        r"angle\) to a speed",
+    ),
+    Case(
+        "gp-map-unknown-topic",
+        cli(*GP, "--map", "{files}/map_topic.yaml"),
+        r"bag: field 'channels\.imu\.r': topic '/imu/nope' of the map .*map_topic\.yaml is not "
+        r"in the log \(log has: ",
+    ),
+    Case(
+        "validate-map-unknown-field",
+        cli("validate", "--bag", "{bag}", "--out", "{tmp}/val", "--map", "{files}/map_field.yaml"),
+        r"bag: field 'channels\.imu\.r': field 'angular_velocity\.q': "
+        r"geometry_msgs/msg/Vector3 has no 'q'",
+    ),
+    Case(
+        "logs-check-map-does-not-exist",
+        cli("logs", "check", "{bag}", "--map", "{files}/nope.yaml"),
+        r"--map: .*nope\.yaml does not exist",
+    ),
+    Case(
+        "logs-inspect-not-a-log",
+        cli("logs", "inspect", "{files}/afile"),
+        r"afile: unknown log format: expected a rosbag2 folder",
     ),
 ]
 
@@ -611,6 +743,16 @@ LIBRARY = [
         "library-car-lmuy-0",
         lambda f: _car(f / "lmuy0.yaml"),
         r"lmuy0\.yaml: field 'tyre_front\.lmuy'",
+    ),
+    Case(
+        "library-plant-road-friction-0",
+        lambda f: _plant(f / "road0.yaml"),
+        r"road0\.yaml: field 'effects\.road_friction_scale': must be positive, got 0",
+    ),
+    Case(
+        "library-car-identification-negative-sigma",
+        lambda f: _car(f / "identneg.yaml"),
+        r"identneg\.yaml: field 'identification\.friction_scale\.sigma': must be >= 0",
     ),
 ]
 

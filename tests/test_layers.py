@@ -21,6 +21,7 @@ LAYERS: dict[str, int] = {
     # L0: no festgp dependencies beyond each other
     "festgp": 0,
     "festgp.errors": 0,
+    "festgp.memo": 0,  # bounded memo of compiled functions, keyed by parameter values
     "festgp.outputs": 0,  # atomic outputs and signal handling (the bag recorder uses it)
     "festgp.pytree": 0,
     "festgp.stats": 0,
@@ -42,6 +43,7 @@ LAYERS: dict[str, int] = {
     "festgp.factory": 5,
     "festgp.study": 5,
     "festgp.session": 5,
+    "festgp.exploration": 5,
     # L6: applications
     "festgp.ablation": 6,
     "festgp.onboard": 6,
