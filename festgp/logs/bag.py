@@ -406,16 +406,22 @@ class BagRecorder:
 
     # ---- writing ---------------------------------------------------------------------------
 
+    def _connection(self, topic: str, msgtype: str):
+        """The writer's connection of ``topic`` (added on its first message); the caller holds
+        the lock."""
+        if self.closed:
+            raise RuntimeError(f"{self.path}: bag is closed; cannot record {topic}")
+        conn = self._conns.get(topic)
+        if conn is None:
+            conn = self._writer.add_connection(topic, msgtype, typestore=_TYPESTORE)
+            self._conns[topic] = conn
+            self.counts[topic] = 0
+        return conn
+
     def _write(self, topic: str, msg, log_ns: int) -> None:
         data = _TYPESTORE.serialize_cdr(msg, msg.__msgtype__)
         with self._lock:
-            if self.closed:
-                raise RuntimeError(f"{self.path}: bag is closed; cannot record {topic}")
-            conn = self._conns.get(topic)
-            if conn is None:
-                conn = self._writer.add_connection(topic, msg.__msgtype__, typestore=_TYPESTORE)
-                self._conns[topic] = conn
-                self.counts[topic] = 0
+            conn = self._connection(topic, msg.__msgtype__)
             self._writer.write(conn, log_ns, data)
             self.counts[topic] += 1
             self._t_min = log_ns if self._t_min is None else min(self._t_min, log_ns)
@@ -620,13 +626,7 @@ class BagRecorder:
             return
         blobs = layout.serialize(ns, np.asarray(values, dtype=np.float64).tolist())
         with self._lock:
-            if self.closed:
-                raise RuntimeError(f"{self.path}: bag is closed; cannot record {topic}")
-            conn = self._conns.get(topic)
-            if conn is None:
-                conn = self._writer.add_connection(topic, layout.msgtype, typestore=_TYPESTORE)
-                self._conns[topic] = conn
-                self.counts[topic] = 0
+            conn = self._connection(topic, layout.msgtype)
             if not _append_mcap(self._writer, conn, log_ns, blobs):
                 write = self._writer.write
                 for log_t, blob in zip(log_ns, blobs, strict=True):

@@ -123,14 +123,6 @@ def _names(msg) -> tuple[str, ...]:
     return tuple(getattr(msg, "name", ()) or ())
 
 
-_ODOM = {
-    "slam.x": "pose.pose.position.x",
-    "slam.y": "pose.pose.position.y",
-    "slam.yaw": "pose.pose.orientation",
-    "slam.vx": "twist.twist.linear.x",
-    "slam.vy": "twist.twist.linear.y",
-    "slam.r": "twist.twist.angular.z",
-}
 _IMU = {
     "imu.r": "angular_velocity.z",
     "imu.ax": "linear_acceleration.x",
@@ -242,7 +234,7 @@ def _propose_bag(src: LogSource) -> dict[str, M.ChannelMap]:
     for topic, info in sorted(src.topics.items()):
         t = info.msgtype
         if t == "nav_msgs/msg/Odometry" and not truth.search(topic):
-            for name, path in _ODOM.items():
+            for name, path in M.ODOMETRY_FIELDS.items():
                 out.setdefault(name, _entry(name, topic, path))
         elif t == "sensor_msgs/msg/Imu":
             for name, path in _IMU.items():

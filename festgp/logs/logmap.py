@@ -224,17 +224,20 @@ def markdown_channels() -> str:
     return "\n".join(rows) + "\n"
 
 
+ODOMETRY_FIELDS = {
+    "slam.x": "pose.pose.position.x",
+    "slam.y": "pose.pose.position.y",
+    "slam.yaw": "pose.pose.orientation",
+    "slam.vx": "twist.twist.linear.x",
+    "slam.vy": "twist.twist.linear.y",
+    "slam.r": "twist.twist.angular.z",
+}
+"""The SLAM channels' fields in a ``nav_msgs/Odometry`` message."""
+
+
 def default_map() -> LogMap:
     """festgp's own layout (:mod:`festgp.logs.topics`): the map of every bag it records."""
-    odom = {
-        "slam.x": "pose.pose.position.x",
-        "slam.y": "pose.pose.position.y",
-        "slam.yaw": "pose.pose.orientation",
-        "slam.vx": "twist.twist.linear.x",
-        "slam.vy": "twist.twist.linear.y",
-        "slam.r": "twist.twist.angular.z",
-    }
-    fields: dict[str, tuple[str, str]] = {k: (T.SLAM_ODOM, v) for k, v in odom.items()}
+    fields: dict[str, tuple[str, str]] = {k: (T.SLAM_ODOM, v) for k, v in ODOMETRY_FIELDS.items()}
     fields["imu.r"] = (T.IMU, "angular_velocity.z")
     fields["imu.ax"] = (T.IMU, "linear_acceleration.x")
     fields["imu.ay"] = (T.IMU, "linear_acceleration.y")
