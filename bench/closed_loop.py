@@ -85,7 +85,7 @@ class _Timers:
         self._undo.clear()
 
 
-def _instrument(timers: _Timers, controller, plant, track) -> None:
+def _instrument(timers: _Timers, controller, plant) -> None:
     from festgp.logs import BagRecorder
     from festgp.sim.metrics import RunMetrics
     from festgp.sim.sensors import Estimator, SensorSuite
@@ -109,7 +109,6 @@ def _instrument(timers: _Timers, controller, plant, track) -> None:
         predictor = getattr(controller, "predictor", None)
         if predictor is not None:
             timers.wrap(type(predictor), "predict", "  delay prediction")
-    del track
 
 
 def run_one(name: str, track, params, *, laps: int, record: bool, profile: bool, gp, tmp: Path):
@@ -124,7 +123,7 @@ def run_one(name: str, track, params, *, laps: int, record: bool, profile: bool,
     run_closed_loop(track, controller, plant, laps=1, seed=0, max_time_s=5.0)  # warm-up
     timers = _Timers()
     if profile:
-        _instrument(timers, controller, plant, track)
+        _instrument(timers, controller, plant)
     folder = tmp / f"{name}-{'bag' if record else 'nobag'}-{time.monotonic_ns()}"
     recorder = BagRecorder(folder / "bag", extra_state_fields=GT_EXTRAS) if record else None
     t0 = time.perf_counter()

@@ -65,3 +65,24 @@ def shared_tracks():
             f"team reference tracks not found at {path} (../shared is absent in this clone)"
         )
     return path
+
+
+@pytest.fixture
+def run_cli(monkeypatch, capsys):
+    """``run_cli(argv)``: the console entry point ``festgp ARGV`` in this process; (exit code,
+    stdout, stderr)."""
+    import sys
+
+    from festgp import cli
+
+    def run(argv) -> tuple[int, str, str]:
+        monkeypatch.setattr(sys, "argv", ["festgp", *argv])
+        code = 0
+        try:
+            cli.main()
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -794,26 +793,12 @@ def _car(path):
     return load_car(path)
 
 
-def _invoke(argv, monkeypatch, capsys) -> tuple[int, str, str]:
-    """Run the console entry point in this process; (exit code, stdout, stderr)."""
-    from festgp import cli
-
-    monkeypatch.setattr(sys, "argv", ["festgp", *argv])
-    code = 0
-    try:
-        cli.main()
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
-def test_bad_command_line_gives_one_clear_error(case, files, tmp_path, monkeypatch, capsys):
+def test_bad_command_line_gives_one_clear_error(case, files, tmp_path, run_cli):
     fill = {"files": str(files), "bag": str(files / "bag"), "short": str(files / "short")}
     argv = [a.format(tmp=tmp_path, **fill) for a in case.run]
     before = _snapshot(files, tmp_path)
-    code, out, err = _invoke(argv, monkeypatch, capsys)
+    code, out, err = run_cli(argv)
     text = out + err
     for word in (*BANNED, *case.absent):
         assert word not in text, f"{word!r} printed:\n{text}"

@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import importlib.util
 import math
-import sys
 
 import numpy as np
 import pytest
@@ -533,29 +532,12 @@ def default_map_dict():
 # ---- command line ------------------------------------------------------------------------------
 
 
-def _invoke(argv, monkeypatch, capsys):
-    from festgp import cli
-
-    monkeypatch.setattr(sys, "argv", ["festgp", *argv])
-    code = 0
-    try:
-        cli.main()
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def test_cli_inspect_writes_a_map_that_check_reads(original, tmp_path, monkeypatch, capsys):
+def test_cli_inspect_writes_a_map_that_check_reads(original, tmp_path, run_cli):
     out = tmp_path / "proposed.yaml"
-    code, text, err = _invoke(
-        ["logs", "inspect", str(original), "--out", str(out)], monkeypatch, capsys
-    )
+    code, text, err = run_cli(["logs", "inspect", str(original), "--out", str(out)])
     assert code == 0, err
     assert "proposed map: festgp's own layout" in text and "/slam/odom" in text
     assert dict(load_logmap(out).channels) == dict(default_map().channels)
-    code, text, err = _invoke(
-        ["logs", "check", str(original), "--map", str(out)], monkeypatch, capsys
-    )
+    code, text, err = run_cli(["logs", "check", str(original), "--map", str(out)])
     assert code == 0, err
     assert "yaw_inertia" in text and "command.acceleration" in text

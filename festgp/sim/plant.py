@@ -496,7 +496,10 @@ class DoubleTrackPlant:
         self.patches = patches or NO_PATCHES
         self.system = build_system(config, self.car, self.patches)
         self.state: PlantState | None = None
-        self._inverse_nodes: tuple[np.ndarray, np.ndarray] | None = None
+        self._inverse_nodes = (  # rack_target's nodes on the host
+            np.asarray(self.system.inverse_delta_rad),
+            np.asarray(self.system.inverse_rack_m),
+        )
 
     @property
     def qss_params(self) -> VehicleParams | None:
@@ -532,13 +535,7 @@ class DoubleTrackPlant:
     def rack_target(self, delta_cmd):
         """Nominal steering map: commanded bicycle angle -> rack target (what the car does);
         :func:`rack_target` on the host (numpy's interpolation of the same nodes)."""
-        nodes = self._inverse_nodes
-        if nodes is None:
-            nodes = self._inverse_nodes = (
-                np.asarray(self.system.inverse_delta_rad),
-                np.asarray(self.system.inverse_rack_m),
-            )
-        return float(np.interp(delta_cmd, *nodes))
+        return float(np.interp(delta_cmd, *self._inverse_nodes))
 
     def advance(self, a_cmd: float, delta_cmd: float, duration_s: float) -> StepOutput:
         if self.state is None:
