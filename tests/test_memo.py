@@ -61,13 +61,25 @@ def test_controllers_from_equal_vehicle_files_share_the_compiled_problem():
     p = np.zeros((second.ocp.n, 12))
     out = second.solver.assemble(z, w, p, z[0], 0.0, second.params)
     assert np.all(np.isfinite(np.asarray(out[0])))
-    # ... and refuses parameters of other values
+    # ... and parameters of other values (a fitted car, another grip): the QP of those values,
+    # with nothing traced again
     params = second.params
     other = dataclasses.replace(
         params, chassis=dataclasses.replace(params.chassis, mass_kg=params.chassis.mass_kg + 5)
     )
-    with pytest.raises(ValueError, match="other vehicle parameters"):
-        second.solver.assemble(z, w, p, z[0], 0.0, other)
+    third = MPCController(other)
+    assert third.solver.assemble is first.solver.assemble
+    assert third.predictor._run is first.predictor._run
+    traced = second.solver.assemble._cache_size()
+    shared = third.solver.assemble(z, w, p, z[0], 0.0, other)
+    assert second.solver.assemble._cache_size() == traced == 1
+    from festgp.mpc.qp import make_assembler  # lazy: a fresh assembler, outside the cache
+
+    own = make_assembler(third.ocp, third.solver.structure, other)(z, w, p, z[0], 0.0, other)
+    for a, b in zip(shared[:5], own[:5], strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+    # the heavier car's dynamics Jacobians (A), not the first car's
+    assert not np.allclose(np.asarray(shared[2]), np.asarray(out[2]))
 
 
 def test_a_second_race_with_a_newly_loaded_car_traces_nothing():

@@ -276,11 +276,24 @@ def test_outer_track_margin_covers_the_off_tracking_corner(ocp, params):
         assert r_row == pytest.approx(straight[0])
 
 
-def test_assembler_refuses_other_vehicle_parameters(ocp, params, track, solver):
+def test_assembler_takes_other_vehicle_values_and_refuses_another_structure(
+    ocp, params, track, solver
+):
+    """Vehicle values are arguments of the compiled assembly (a fitted car, another grip);
+    parameters of another structure are refused."""
+    import dataclasses
+
+    from festgp.physics.tyre import LinearTyre
+
     z, w, p = _guess(ocp, track)
     other = jax.tree_util.tree_map(lambda v: v * 1.01, params)
-    with pytest.raises(ValueError, match="other vehicle parameters"):
-        solver.assemble(z, w, p, z[0], 0.0, other)
+    base = solver.assemble(z, w, p, z[0], 0.0, params)
+    moved = solver.assemble(z, w, p, z[0], 0.0, other)
+    pairs = zip(base[:5], moved[:5], strict=True)  # (Px, q, Ax, l, u): the other vehicle's QP
+    assert any(not np.allclose(np.asarray(a), np.asarray(b)) for a, b in pairs)
+    linear = dataclasses.replace(params, tyre_front=LinearTyre(50000.0))
+    with pytest.raises(ValueError, match="another structure"):
+        solver.assemble(z, w, p, z[0], 0.0, linear)
 
 
 # ------------------------------------------------------------------ delay compensation

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from festgp.control.base import StateEstimate
-from festgp.memo import BoundedCache, value_key
+from festgp.memo import BoundedCache, device_tree, structure_key
 from festgp.mpc.config import Delay
 from festgp.mpc.learned import LearnedParams, augmented, vehicle_of
 from festgp.mpc.problem import IA, IDD
@@ -57,14 +57,15 @@ class CommandBuffer:
 _CACHE = BoundedCache(maxsize=8)
 
 
-def _compile(vehicle, learned: bool, dt: float):
-    """Jitted ``run(x0, deltas, accels, active, replace, fresh_mask, fresh_values, gp)``: RK4
+def _compile(learned: bool, dt: float):
+    """Jitted ``run(x0, deltas, accels, active, replace, fresh_mask, fresh_values, vehicle, gp)``:
+    RK4
     steps of ``dt`` (masked by ``active``) with the wheel angles ``deltas`` and the
     accelerations sent; before each step where ``replace`` is set, the states in
     ``fresh_mask`` take ``fresh_values`` (the measurements at the estimate's time)."""
     model = augmented(dynamic_bicycle)
 
-    def run(x0, deltas, accels, active, replace, fresh_mask, fresh_values, gp):
+    def run(x0, deltas, accels, active, replace, fresh_mask, fresh_values, vehicle, gp):
         p = LearnedParams(vehicle, gp) if learned else vehicle
         x0 = x0.at[IDELTA].set(deltas[0])
 
@@ -88,9 +89,9 @@ class DelayPredictor:
 
     The scan runs over the needed steps rounded up to a multiple of ``BUCKET`` (one compiled
     length per bucket, all compiled by :meth:`warm_up`), not always over the longest horizon; a
-    small bucket keeps the short segment after the estimate short. The vehicle parameters are
-    compiled in as constants; only a GP (LearnedParams) is an argument, so :attr:`params` may be
-    set to an adapted GP on the same vehicle without recompiling.
+    small bucket keeps the short segment after the estimate short. The vehicle parameters and a
+    GP (LearnedParams) are arguments: vehicles of the same structure share the compiled scans,
+    and :attr:`params` may be set to an adapted GP on the same vehicle without recompiling.
     """
 
     BUCKET = 8
@@ -102,14 +103,15 @@ class DelayPredictor:
         self._learned = isinstance(params, LearnedParams)
         self.dt = float(dt_s)
         self.m = self.BUCKET * math.ceil(math.ceil(max_horizon_s / dt_s) / self.BUCKET)
-        key = (value_key(self._vehicle), self._learned, self.dt)
-        self._run = _CACHE.get(key, lambda: _compile(self._vehicle, self._learned, self.dt))
+        key = (structure_key(self._vehicle), self._learned, self.dt)
+        self._run = _CACHE.get(key, lambda: _compile(self._learned, self.dt))
         self._warm = False
 
-    def _gp(self):
+    def _args(self) -> tuple:
+        """(vehicle, gp) for the compiled scan."""
         if vehicle_of(self.params) is not self._vehicle:
             raise ValueError("DelayPredictor: other vehicle parameters than it was built for")
-        return self.params.gp if self._learned else None
+        return device_tree(self._vehicle), (self.params.gp if self._learned else None)
 
     def warm_up(self) -> None:
         """Compile every scan length now (not in a control step)."""
@@ -120,7 +122,7 @@ class DelayPredictor:
         for m in range(self.BUCKET, self.m + 1, self.BUCKET):
             z = np.zeros(m)
             off = z > 0
-            np.asarray(self._run(x, np.zeros(m + 1), z, off, off, x > 0, x, self._gp()))
+            np.asarray(self._run(x, np.zeros(m + 1), z, off, off, x > 0, x, *self._args()))
 
     def predict(
         self,
@@ -163,7 +165,9 @@ class DelayPredictor:
         for i, v in (fresh or {}).items():
             mask[i], values[i] = True, v
         replace = (idx == before) & bool(fresh)
-        x = np.array(self._run(x, d_wheel, a_sent, idx < total, replace, mask, values, self._gp()))
+        x = np.array(
+            self._run(x, d_wheel, a_sent, idx < total, replace, mask, values, *self._args())
+        )
         if fresh and before >= m:  # the measurements' time is the scan's end: replace there
             x[mask] = values[mask]
         return x, total * self.dt

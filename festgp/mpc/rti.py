@@ -26,9 +26,9 @@ from typing import Literal
 import jax
 import numpy as np
 
-from festgp.memo import BoundedCache, value_key
+from festgp.memo import BoundedCache, structure_key
 from festgp.mpc.config import Calibration, Delay, Mapping, Reference, Solver, Uncertainty
-from festgp.mpc.learned import LearnedParams
+from festgp.mpc.learned import LearnedParams, vehicle_of
 from festgp.mpc.problem import OCP
 from festgp.mpc.qp import QPStructure, StagePatterns, make_assembler
 from festgp.mpc.qp_backends import QPOutcome, SensitivityQPSolver, make_backend
@@ -37,14 +37,17 @@ _CACHE = BoundedCache(maxsize=8)
 
 
 def _params_key(params):
-    """Cache key of the parameters: the vehicle's values (:func:`festgp.memo.value_key`), and
-    for a GP its array shapes (a new GP of the same size, e.g. after online adaptation, reuses
-    the compiled problem)."""
+    """Cache key of the parameters: the vehicle's structure (:func:`festgp.memo.structure_key`;
+    its static limits and settings, which set the OCP's bounds, included), and for a GP its
+    array shapes: other vehicle values (a fitted car, another grip) and a new GP of the same
+    size, e.g. after online adaptation, reuse the compiled problem (both are arguments of the
+    assembler)."""
+    key = structure_key(vehicle_of(params))
     if isinstance(params, LearnedParams):
         leaves, treedef = jax.tree_util.tree_flatten(params.gp)
         shapes = tuple(np.shape(v) for v in leaves)
-        return ("gp", value_key(params.vehicle), str(treedef), shapes)
-    return value_key(params)
+        return ("gp", key, str(treedef), shapes)
+    return key
 
 
 def _compiled(ocp: OCP, params, sparse: bool):
