@@ -7,8 +7,11 @@ friction-ellipse constraints both come from the grip the logs show; a friction s
 not identified keeps the prior (the file's tyres). ``k`` = :data:`K_SIGMA`.
 
 Grip used u: the fraction of the vehicle file's friction the MPC's target speed assumes,
-u = grip_caution x s_model (s_model: the controller car's friction scale, 1 until the grip is
-identified, then s_u). Exploration (:func:`explore`), after the AMZ procedure (Kabzan et al.,
+u = grip_caution x s_model, s_model = min(s_u, u / c) the controller car's friction scale (s_u = 1
+until the grip is identified): the model never credits the car with more grip than the target
+may use at the caution c, so its friction-ellipse and lateral rows stay within the grip allowed
+(a file that overrates the road must not let the safe start brake on the file's grip).
+Exploration (:func:`explore`), after the AMZ procedure (Kabzan et al.,
 "Learning-based model predictive control for autonomous racing", RA-L 2019): from a safe start
 u_0 = ``start_grip`` it drives one lap at a time (a bag per lap), identifies the limits from
 all the laps so far (:func:`festgp.sysid.fit.identify_limits`) and sets
@@ -19,8 +22,9 @@ all the laps so far (:func:`festgp.sysid.fit.identify_limits`) and sets
 with c = ``caution`` (:data:`LEARNED_GRIP_CAUTION`), never above c s_u once s is identified. It
 stops when |u_{k+1} - u_k| < ``tolerance`` with the grip identified (converged), when the lap
 budget is used, or on an incident (a cone, a track-limit violation, |v_y| above the MPC's
-lateral limit, an aborted run): then it backs off to (1 - ``backoff``) x the last clean lap's u
-(one step lower, to no less than half, when no lap was clean).
+lateral limit by more than ``vy_tolerance`` of it, an aborted run): then it backs off to
+(1 - ``backoff``) x the last clean lap's u (one step lower, to no less than half, when no lap
+was clean).
 :func:`race` drives the learned car at the exploration's final u.
 """
 
@@ -43,6 +47,7 @@ from festgp.outputs import check_output, output_dir
 from festgp.physics.params import VehicleParams
 from festgp.physics.tyre import scaled_friction
 from festgp.sim.runner import GT_EXTRAS, run_closed_loop, write_summary
+from festgp.sysid.channels import LIMIT_REFERENCE
 from festgp.sysid.channels import from_dataset as limit_channels
 from festgp.sysid.fit import identify_limits
 from festgp.sysid.identification import Estimate, Identification, mpc_overrides
@@ -78,11 +83,19 @@ def learned_params(
     )
     if scale is None:
         return params, 1.0
+    return scaled_car(params, scale), scale
+
+
+def scaled_car(params: VehicleParams, scale: float) -> VehicleParams:
+    """``params`` with both tyres' friction x ``scale``
+    (:func:`festgp.physics.tyre.scaled_friction`); ``params`` itself at scale 1."""
+    if scale == 1.0:
+        return params
     tyres = {
         "tyre_front": scaled_friction(params.tyre_front, scale),
         "tyre_rear": scaled_friction(params.tyre_rear, scale),
     }
-    return dataclasses.replace(params, **tyres), scale
+    return dataclasses.replace(params, **tyres)
 
 
 @dataclass(frozen=True)
@@ -97,6 +110,9 @@ class ExploreOptions:
     max_laps: int = 8
     backoff: float = 0.05
     max_grip: float = 1.2
+    vy_tolerance: float = 0.1
+    """An exploration lap's |v_y| may exceed the MPC's (soft) lateral limit by this fraction of
+    it before the lap counts as an incident: the soft limit is active near the grip limit."""
     controller: str = "mpc"
     rate_hz: float = 50.0
     """Grid of the logs the identification reads (Hz)."""
@@ -110,6 +126,7 @@ class ExploreOptions:
             "tolerance": self.tolerance > 0,
             "max_laps": self.max_laps >= 1,
             "backoff": 0 <= self.backoff < 1,
+            "vy_tolerance": self.vy_tolerance >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -168,12 +185,19 @@ class Exploration:
         return "\n".join(lines)
 
 
-def _controller(name: str, params: VehicleParams, identification, grip: float, k_sigma: float):
-    """The controller at grip used ``grip`` on the learned car of ``identification``: the MPC
-    with ``reference.grip_caution`` = grip / s_model and the identified delays
+def _controller(
+    name: str, params: VehicleParams, identification, grip: float, k_sigma: float, caution: float
+):
+    """The controller at grip used u = ``grip``: its model's tyres at the friction scale
+    s_model = min(s_u, u / c) (``caution`` c; s_u = 1 while the grip is not identified), so the
+    model never credits the car with more grip than the laps so far allow the target to use (its
+    friction ellipse and lateral rows included; at the converged u = c s_u, s_model = s_u); the MPC
+    with ``reference.grip_caution`` = u / s_model and the identified delays
     (:func:`~festgp.sysid.identification.mpc_overrides`); a baseline with the speed caution
-    sqrt(grip / s_model) (corner speeds go with the square root of the grip)."""
-    car, scale = learned_params(params, identification, k_sigma)
+    sqrt(u / s_model) (corner speeds go with the square root of the grip)."""
+    _, usable = learned_params(params, identification, k_sigma)
+    scale = min(usable, grip / caution)
+    car = scaled_car(params, scale)
     if name not in ("mpc", "linear-mpc"):  # a baseline: the caution scales its QSS target
         return make_controller(name, car, caution=math.sqrt(grip / scale)), scale
     options = {"reference": {"grip_caution": grip / scale}}
@@ -218,7 +242,7 @@ def _incident(summary: dict, vy_limit: float) -> str:
 
 def _channels(bag: Path, track, rate_hz: float):
     ds = load_dataset(bag, rate_hz)
-    return limit_channels(ds, from_dataset(ds, track=track))
+    return limit_channels(ds, from_dataset(ds, track=track, reference=LIMIT_REFERENCE))
 
 
 def explore(
@@ -238,11 +262,12 @@ def explore(
     params, car = plant.car.params, plant.car
     cfg = MPCConfig()
     vy_limit = cfg.constraints.lateral_max if cfg.constraints.lateral_limit == "vy" else math.inf
+    vy_limit *= 1.0 + o.vy_tolerance
     grip, ident, clean = o.start_grip, None, None
     records, channels = [], []
     converged, stop = False, f"lap budget ({o.max_laps}) used"
     for lap in range(o.max_laps):
-        controller, scale = _controller(o.controller, params, ident, grip, o.k_sigma)
+        controller, scale = _controller(o.controller, params, ident, grip, o.k_sigma, o.caution)
         bag = out / f"lap_{lap:02d}" / "bag"
         meta = {"exploration_lap": lap, "grip_used": grip, "model_scale": scale}
         with BagRecorder(bag, extra_state_fields=GT_EXTRAS, metadata=meta) as rec:
@@ -298,12 +323,15 @@ def race(
     recorder=None,
     controller: str = "mpc",
     k_sigma: float = K_SIGMA,
+    caution: float = LEARNED_GRIP_CAUTION,
 ) -> dict:
-    """``laps`` laps of the learned car at the exploration's final grip; the run's summary with
+    """``laps`` laps of the learned car at the exploration's final grip (``k_sigma`` and
+    ``caution`` as the exploration's :class:`ExploreOptions`); the run's summary with
     the plant's own QSS lap (``qss_lap_time_s``: on the grip the plant states, else its car
     file's) and the best flying lap (``flying_lap_s``, and its ratio to that QSS lap)."""
+    e = exploration
     ctl, scale = _controller(
-        controller, plant.car.params, exploration.identification, exploration.grip, k_sigma
+        controller, plant.car.params, e.identification, e.grip, k_sigma, caution
     )
     qss = qss_reference(track, plant_grip(plant)[0])
     s = run_closed_loop(

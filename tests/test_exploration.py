@@ -56,6 +56,24 @@ def test_a_grip_not_identified_keeps_the_prior():
     assert [usable_grip(e, k) for k in (0.0, 1.0, 2.0)] == pytest.approx([0.8, 0.75, 0.7])
 
 
+def test_the_model_never_credits_more_grip_than_the_target_may_use():
+    """s_model = min(s_u, u / c): the safe start's model brakes and corners on the start grip,
+    not on the file's; at the converged grip u = c s_u the model is the learned car."""
+    from festgp.exploration import _controller
+
+    p = load_car().params
+    mu0 = float(p.tyre_front.friction(700.0))
+    ctl, scale = _controller("pure-pursuit", p, None, 0.5, 2.0, 0.9)
+    assert scale == pytest.approx(0.5 / 0.9)
+    assert float(ctl.params.tyre_front.friction(700.0)) == pytest.approx(scale * mu0, rel=1e-6)
+    ident = _ident(0.7, 0.02)  # s_u = 0.66
+    assert _controller("pure-pursuit", p, ident, 0.9 * 0.66, 2.0, 0.9)[1] == pytest.approx(0.66)
+    assert _controller("pure-pursuit", p, ident, 0.45, 2.0, 0.9)[1] == pytest.approx(0.5)
+    assert _controller("pure-pursuit", p, _ident(1.3, 0.05), 1.08, 2.0, 0.9)[1] == pytest.approx(
+        1.2
+    )
+
+
 def test_the_grip_rises_by_a_step_at_most_and_never_above_the_usable_grip():
     o = ExploreOptions(start_grip=0.5, step=0.1, caution=0.9, backoff=0.05)
     assert next_grip(0.5, None, o) == pytest.approx(0.6)  # below the limit: one step
@@ -133,11 +151,13 @@ def test_exploration_leaves_the_safe_start_when_the_logs_show_more_grip(tmp_path
     o = ExploreOptions(max_laps=2)
     e = explore(track, plant, tmp_path / "explore", o)
     first, second = e.laps
-    assert first.grip_used == o.start_grip and first.model_scale == 1.0
+    # the model credits the car with no more grip than the target may use at the caution
+    assert first.grip_used == o.start_grip
+    assert first.model_scale == pytest.approx(o.start_grip / o.caution)
     assert first.cones == 0 and not first.incident
     assert o.start_grip < second.grip_used <= o.start_grip + o.step + 1e-9
     if first.identified:
         usable = first.friction_scale - o.k_sigma * first.friction_sigma
         assert second.grip_used <= o.caution * usable + 1e-9
-        assert second.model_scale == pytest.approx(usable)
+        assert second.model_scale == pytest.approx(min(usable, second.grip_used / o.caution))
     assert math.isfinite(second.lap_time_s) and second.lap_time_s < first.lap_time_s

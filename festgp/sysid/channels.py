@@ -19,6 +19,13 @@ import numpy as np
 from festgp.logs import topics as T
 from festgp.logs.arrays import LogArrays
 
+LIMIT_REFERENCE = "smoothed"
+"""Velocity reference of the limit identification (:func:`festgp.logs.arrays.from_dataset`): the
+offline-smoothed velocities on the IMU's grid. The SLAM's own, held at its rate and late, lag the
+IMU's accelerations by up to a SLAM period plus its latency, so at every corner entry the slip
+angles of a row belong to another instant than its a_y, and the friction scale fitted far below
+the limit follows the grip the car used instead of the grip it has."""
+
 
 @dataclass(frozen=True)
 class LimitChannels:

@@ -41,12 +41,13 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from festgp.errors import FestgpError
 from festgp.logs.arrays import CHANNELS, LogArrays, Reference, SteeringSource, from_dataset
 from festgp.logs.dataset import load_dataset
 from festgp.logs.logmap import LogMap
 from festgp.physics.params import Car, VehicleParams, load_car
 from festgp.sysid.actuators import ActuatorOptions, identify_drivetrain, identify_steering
-from festgp.sysid.channels import LimitChannels
+from festgp.sysid.channels import LIMIT_REFERENCE, LimitChannels
 from festgp.sysid.channels import from_dataset as limit_channels
 from festgp.sysid.data import SysidError, WindowSet, _dropped, make_windows, split_by_lap
 from festgp.sysid.identification import Identification
@@ -379,7 +380,8 @@ def fit_logs(
 ) -> FitResult:
     """Read run bags (:func:`festgp.logs.load_dataset` and :func:`festgp.logs.arrays.
     from_dataset` at ``rate_hz``), cut windows, fit; with ``limits``, then identify the grip and
-    the delays on the fitted parameters (:func:`identify_limits`, ``FitResult.identification``).
+    the delays on the fitted parameters (:func:`identify_limits`, ``FitResult.identification``)
+    from the velocities of :data:`~festgp.sysid.channels.LIMIT_REFERENCE`.
 
     The linear steering ramp between samples shrinks a sine of frequency omega by
     (omega dt)^2 / 12, so the grid should be several times faster than the steering content (the
@@ -396,9 +398,23 @@ def fit_logs(
     result = fit(make_windows(logs, horizon_s, stride_s), car, spec, options, progress)
     if not limits:
         return result
+    if reference != LIMIT_REFERENCE:
+        logs = [
+            _limit_arrays(ds, lg, steering=steering, track=track, lap_s=lap_s)
+            for ds, lg in zip(datasets, logs, strict=True)
+        ]
     channels = [limit_channels(ds, lg) for ds, lg in zip(datasets, logs, strict=True)]
     ident = identify_limits([c for c in channels if c is not None], result.params, car)
     return dataclasses.replace(result, identification=ident)
+
+
+def _limit_arrays(ds, fitted: LogArrays, **kwargs) -> LogArrays:
+    """The log's arrays on :data:`~festgp.sysid.channels.LIMIT_REFERENCE`'s velocities; the fit's
+    own (``fitted``) where the log cannot give them (no IMU to smooth with)."""
+    try:
+        return from_dataset(ds, reference=LIMIT_REFERENCE, **kwargs)
+    except (FestgpError, ValueError):
+        return fitted
 
 
 @dataclass(frozen=True)
