@@ -214,7 +214,7 @@ def replay(
     car: Path = CAR_OPTION,
 ) -> None:
     """Bag replay: the car's control loop on a recorded run; writes OUT and prints a summary."""
-    chk.check_replay(
+    read = chk.check_replay(  # the bag, track, car and MPC file, each read once, here
         bag=bag, out=out, track=track, controller=controller, mpc_config=mpc_config, car=car
     )
     import json
@@ -225,23 +225,22 @@ def replay(
     from festgp.factory import make_controller
     from festgp.onboard.loop import ControlLoop
     from festgp.onboard.replay import check_replay_output, replay_bag
-    from festgp.outputs import deferred_signals
-    from festgp.physics.params import DEFAULT_CAR_FILE, load_car
-    from festgp.track import load_track
+    from festgp.outputs import start_up
 
     if out is not None:  # before anything is built: OUT must not be (in) BAG, nor hold it
         check_replay_output(bag, out)
-    car_obj = load_car(car or DEFAULT_CAR_FILE)
-    options = {"config": str(mpc_config)} if mpc_config else {}  # an MPC (cli_checks)
-    with deferred_signals():  # jit / numba compilation: an interrupt is raised once built
+    car_obj = read.car
+    config = read.files.mpc_config
+    options = {"config": config} if config is not None else {}  # an MPC (cli_checks)
+    with start_up():  # jit / numba compilation: an interrupt ends it at once, nothing written
         ctrl = make_controller(controller, car_obj.params, **options)
-    loop = ControlLoop(ctrl, car_obj, track=load_track(track))
+    loop = ControlLoop(ctrl, car_obj, track=read.track)
     rack = RackMap.from_car(car_obj)
     with Progress(transient=True) as bar:
         task = bar.add_task("replay", total=None)
         summary = replay_bag(
             loop,
-            bag,
+            read.log,
             out,
             rack_of=rack.rack_m,
             overwrite=True,
@@ -362,6 +361,23 @@ def gp_train(
     typer.echo(f"written {out}")
 
 
+@gp_app.command("info")
+def gp_info(gp: Path = typer.Argument(..., help="GP file (festgp gp train)")) -> None:
+    """What a GP file holds: features, outputs, training logs and where each feature came from."""
+    chk.existing("GP", gp)
+    from festgp.gp.data import describe_sources
+    from festgp.gp.io import read_metadata
+
+    meta = read_metadata(gp)
+    typer.echo(f"features {meta['feature_names']} -> outputs {meta['output_names']}")
+    typer.echo(f"{meta.get('method')}, {meta.get('n_inducing')} inducing points")
+    for key in ("logs", "physics", "rows"):
+        if key in meta:
+            typer.echo(f"{key}: {meta[key]}")
+    sources = meta.get("sources")
+    typer.echo(describe_sources(sources) if sources else "sources: not recorded")
+
+
 logs_app = typer.Typer(
     help="Logs festgp did not write: what they hold and the map that reads them.",
     no_args_is_help=True,
@@ -459,24 +475,39 @@ def ablation(
     config: str = typer.Option("default", help="data/ablation/<name>.yaml or a file"),
     address: str = typer.Option(None, help="Ray cluster address (default: local processes)"),
     workers: int = typer.Option(None, help="local worker processes (default: CPU count)"),
+    logs: list[Path] = typer.Option(
+        None, "--logs", help="train on these logs instead of recorded laps (repeat for several)"
+    ),
+    log_map: Path = MAP_OPTION,
 ) -> None:
-    """The ablation: record, fit, GP, tune, race (physics MPC vs GP-MPC); prints the table."""
+    """The ablation: record (or read --logs), fit, GP, tune, race (physics MPC vs GP-MPC);
+    prints the table. --logs / --map override the config's recording.logs / log_map."""
     chk.check_ablation(out, workers)
+    for log in logs or ():
+        chk.existing("--logs", log, kind="any")
+    chk.distinct("--logs", logs or ())
+    _logmap(log_map)  # the map's own checks here; the pipeline reads it with the logs
+    chk.output("--out", out, inputs=logs or ())
     from festgp.ablation import load_ablation_config, run_ablation
+    from festgp.ablation.config import with_logs
 
-    summary = run_ablation(
-        load_ablation_config(config), out, address=address, workers=workers, progress=True
-    )
+    cfg = load_ablation_config(config)
+    if log_map is not None and not (logs or cfg.recording.logs):
+        raise chk.OptionError("--map", "reads training logs: give --logs (or recording.logs)")
+    cfg = with_logs(cfg, logs or (), log_map)
+    summary = run_ablation(cfg, out, address=address, workers=workers, progress=True)
     typer.echo(f"written {out}/summary.json, {out}/table.md ({summary['total_s']:.0f} s)")
 
 
 def main() -> None:
     """Console entry point: festgp errors become one clear line and exit code 2; SIGINT and
     SIGTERM end through the same clean path (bags finalised, outputs left as they were,
-    festgp.outputs) with one line and exit code 130 / 143."""
-    from festgp.outputs import install_interrupt_handlers, last_interrupt
+    festgp.outputs) with one line and exit code 130 / 143; during the build before anything is
+    written (festgp.outputs.start_up) at once."""
+    from festgp.outputs import end_start_up_at_once, install_interrupt_handlers, last_interrupt
 
     install_interrupt_handlers()
+    end_start_up_at_once(_interrupted_while_starting)
     try:
         app()
     except FestgpError as exc:
@@ -490,6 +521,8 @@ def main() -> None:
         if exc.code == 130 and interrupt is not None:
             _interrupted(interrupt)
         raise
+    finally:
+        end_start_up_at_once(None)
 
 
 def _outcome(exc: BaseException) -> str:
@@ -505,6 +538,15 @@ def _interrupted(exc: BaseException) -> None:
     note = _outcome(exc)
     typer.secho(f"festgp: {describe(exc)}" + (f"; {note}" if note else ""), err=True)
     _exit_now(exit_code(exc))
+
+
+def _interrupted_while_starting(exc: BaseException) -> None:
+    """From the signal handler, while the command builds before writing anything: one line,
+    then exit 128 + signal at once (the compilation is not unwound)."""
+    from festgp.outputs import describe, exit_code
+
+    os.write(2, f"festgp: {describe(exc)} while starting; nothing written\n".encode())
+    os._exit(exit_code(exc))
 
 
 def _exit_now(code: int) -> None:

@@ -3,16 +3,26 @@
 Each failure is one :class:`OptionError` naming the option, what was expected and what was given;
 the console entry point prints it as one line and exits with code 2. Files an option names are
 read here too (track, vehicle, plant, MPC and GP files), so that their errors also come before any
-output exists.
+output exists; a check returns what it read where the command goes on to use it, so that each
+file is read once.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from festgp.errors import FestgpError
+
+if TYPE_CHECKING:
+    from festgp.gp.predictor import Predictor
+    from festgp.mpc.config import MPCConfig
+    from festgp.onboard.replay import ReplayLog
+    from festgp.physics.params import Car
+    from festgp.track import Track
 
 
 class OptionError(FestgpError, ValueError):
@@ -98,6 +108,15 @@ def existing(option: str, path: Path | None, *, kind: str = "file") -> Path | No
     return path
 
 
+@dataclass(frozen=True)
+class ControllerFiles:
+    """The files :func:`controller_options` read: ``--mpc-config``'s settings and ``--gp``'s GP
+    (None where the option is not given)."""
+
+    mpc_config: MPCConfig | None = None
+    gp: Predictor | None = None
+
+
 def controller_options(
     controller: str,
     *,
@@ -107,10 +126,10 @@ def controller_options(
     gp: Path | None = None,
     caution: float | None = None,
     allowed: Iterable[str] | None = None,
-) -> None:
+) -> ControllerFiles:
     """The controller exists (among ``allowed``, default every one) and takes the options given:
     ``--mpc-config``, ``--delay`` and ``--mapping`` only an MPC, ``--gp`` only (and always) a
-    GP-MPC, ``--caution`` only a baseline; the files named are read."""
+    GP-MPC, ``--caution`` only a baseline; the files named are read and returned."""
     from festgp.control.baselines import BASELINES
     from festgp.factory import CONTROLLERS, GP_CONTROLLERS, MPC_CONTROLLERS
 
@@ -137,16 +156,18 @@ def controller_options(
     if is_gp and gp is None:
         raise OptionError("--gp", f"{controller} needs a GP file (trained with `festgp gp train`)")
     number("--caution", caution, lo=0.0, hi=1.0, lo_open=True)
+    files = {}
     if mpc_config is not None:
         from festgp.mpc.config import load_mpc_config
 
         existing("--mpc-config", mpc_config)
-        load_mpc_config(mpc_config)
+        files["mpc_config"] = load_mpc_config(mpc_config)
     if gp is not None:
         from festgp.gp.io import load_gp
 
         existing("--gp", gp)
-        load_gp(gp)
+        files["gp"] = load_gp(gp)
+    return ControllerFiles(**files)
 
 
 def references(option: str, value: str) -> str:
@@ -164,19 +185,26 @@ def run_bags(option: str, paths: Sequence[Path]) -> None:
 
 
 def bag_on_track(
-    option: str, bag: Path, track, *, margin_m: float = 3.0, max_fraction: float = 0.5
+    option: str,
+    bag: Path | ReplayLog,
+    track,
+    *,
+    margin_m: float = 3.0,
+    max_fraction: float = 0.5,
 ) -> None:
-    """The bag was driven on ``track``: refuse when more than ``max_fraction`` of its SLAM poses
-    lie more than ``margin_m`` outside the track's boundaries (another layout, another frame)."""
+    """The bag (a path, or the :class:`festgp.onboard.replay.ReplayLog` read from it) was driven
+    on ``track``: refuse when more than ``max_fraction`` of its SLAM poses lie more than
+    ``margin_m`` outside the track's boundaries (another layout, another frame)."""
     import numpy as np
 
-    from festgp.logs import read_messages, read_run_metadata
-    from festgp.logs import topics as T
+    from festgp.logs import read_run_metadata
+    from festgp.onboard.replay import ReplayLog, read_replay_log
 
-    msgs = read_messages(bag, [T.SLAM_ODOM]).get(T.SLAM_ODOM, [])
-    if not msgs:
+    log = bag if isinstance(bag, ReplayLog) else read_replay_log(bag)
+    bag = log.path
+    xy = log.slam_xy()
+    if not len(xy):
         return
-    xy = np.array([(m.pose.pose.position.x, m.pose.pose.position.y) for _, m in msgs])
     xy = xy[np.all(np.isfinite(xy), axis=1)]
     if not len(xy):
         return
@@ -198,12 +226,13 @@ def bag_on_track(
 # ---- one check per command (called first thing in festgp.cli) ---------------------------------
 
 
-def _car(option: str, path: Path | None) -> None:
+def _car(option: str, path: Path | None) -> Car | None:
     from festgp.physics.params import load_car
 
-    if path is not None:
-        existing(option, path)
-        load_car(path)
+    if path is None:
+        return None
+    existing(option, path)
+    return load_car(path)
 
 
 def check_folder_output(out: Path, car: Path | None = None) -> None:
@@ -261,6 +290,17 @@ def check_validate(bag: Path, out: Path, car: Path | None) -> None:
     _car("--car", car)
 
 
+@dataclass(frozen=True)
+class ReplayInputs:
+    """What :func:`check_replay` read, for ``festgp replay`` to run on: the bag's messages, the
+    track, the car (``--car`` or the FEST18 file) and the controller's files."""
+
+    log: ReplayLog
+    track: Track
+    car: Car
+    files: ControllerFiles
+
+
 def check_replay(
     *,
     bag: Path,
@@ -269,19 +309,24 @@ def check_replay(
     controller: str,
     mpc_config: Path | None,
     car: Path | None,
-) -> None:
+) -> ReplayInputs:
     """``festgp replay``: a controller the loop can run without a GP, ``--out`` apart from
-    ``--bag``, the car, and a track the bag was driven on."""
+    ``--bag``, the car, and a track the bag was driven on; returns what it read."""
     from festgp.factory import CONTROLLERS, GP_CONTROLLERS
+    from festgp.onboard.replay import read_replay_log
+    from festgp.physics.params import DEFAULT_CAR_FILE, load_car
     from festgp.track import load_track
 
     allowed = sorted(set(CONTROLLERS) - GP_CONTROLLERS)
-    controller_options(controller, mpc_config=mpc_config, allowed=allowed)
+    files = controller_options(controller, mpc_config=mpc_config, allowed=allowed)
     existing("--bag", bag, kind="any")
     if out is not None:
         output("--out", out, inputs=[bag])
-    _car("--car", car)
-    bag_on_track("--track", bag, load_track(track))
+    car_obj = _car("--car", car) if car is not None else load_car(DEFAULT_CAR_FILE)
+    known = load_track(track)
+    log = read_replay_log(bag)
+    bag_on_track("--track", log, known)
+    return ReplayInputs(log=log, track=known, car=car_obj, files=files)
 
 
 def check_fit(

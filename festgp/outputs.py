@@ -10,7 +10,9 @@ SIGTERM becomes :class:`Terminated`, a :class:`KeyboardInterrupt`, so that it ta
 path as Ctrl-C: context managers close their bags, the output stays partial, the exit code is
 ``128 + signal`` (:func:`exit_code`). :func:`deferred_signals` holds both signals back while a block
 that must not be interrupted runs (compilation inside C extensions, the final renames) and raises
-once it is done.
+once it is done. :func:`start_up` is that for the build before a command writes anything: a
+command line that allows it (:func:`end_start_up_at_once`) ends there at once instead, as nothing
+is open to finalise.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import shutil
 import signal
 import sys
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
@@ -92,13 +94,17 @@ def _swallowed_here(frame) -> bool:
     return False
 
 
+def _interruption(signum: int) -> KeyboardInterrupt:
+    exc = KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
+    _LAST_INTERRUPT[:] = [exc]
+    return exc
+
+
 def _interrupt(signum, frame) -> None:
     if _swallowed_here(frame):  # deliver it again once the callback has returned
         threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
         return
-    exc = KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
-    _LAST_INTERRUPT[:] = [exc]
-    raise exc
+    raise _interruption(signum)
 
 
 def install_interrupt_handlers() -> None:
@@ -131,12 +137,45 @@ def deferred_signals(signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -
     default is raised again with that action, an ignored one is dropped. Off the main thread the
     block just runs.
     """
+    with _held(signals, None):
+        yield
+
+
+_OPEN_OUTPUTS = [0]
+"""How many :func:`output_dir` / :func:`output_file` blocks are running in this process."""
+_END_AT_ONCE: list[Callable[[KeyboardInterrupt], object]] = []
+
+
+def end_start_up_at_once(end: Callable[[KeyboardInterrupt], object] | None) -> None:
+    """Let a signal during a :func:`start_up` block call ``end(interrupt)``, which reports and
+    ends the process (it must not return), while no output folder or file is open; ``None``
+    goes back to deferring. For a command line's entry point: a library caller (a notebook, a
+    test) keeps the deferred interrupt."""
+    _END_AT_ONCE[:] = [] if end is None else [end]
+
+
+@contextmanager
+def start_up(signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[None]:
+    """The build before a command writes anything (jit and numba compilation): SIGINT / SIGTERM
+    are held back to the block's end as by :func:`deferred_signals`, except that where
+    :func:`end_start_up_at_once` allowed it and no output is open, the first one ends the
+    process at once, from the handler: nothing is open to finalise, and the compilation is
+    never unwound by an exception."""
+    with _held(signals, _END_AT_ONCE[0] if _END_AT_ONCE else None):
+        yield
+
+
+@contextmanager
+def _held(signals: Iterable[int], end: Callable[[KeyboardInterrupt], object] | None):
+    """:func:`deferred_signals`; with ``end``: :func:`start_up`."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     caught: list[int] = []
 
     def hold(signum, frame) -> None:
+        if end is not None and not _OPEN_OUTPUTS[0]:
+            end(_interruption(signum))
         caught.append(signum)
 
     previous = {}
@@ -318,19 +357,23 @@ def output_dir(
     path = check_output(out, kind="dir", inputs=inputs, known=None if merge else known, merge=merge)
     path.parent.mkdir(parents=True, exist_ok=True)
     staging = path.with_name(f"{path.name}.partial-{os.getpid()}")
-    _remove(staging)  # a leftover of an earlier process with this pid
-    work = staging / path.name
-    work.mkdir(parents=True)
+    _OPEN_OUTPUTS[0] += 1
     try:
+        _remove(staging)  # a leftover of an earlier process with this pid
+        work = staging / path.name
+        work.mkdir(parents=True)
         try:
-            yield work
-        except BaseException as exc:
-            _keep_partial(path, work, exc)
-            raise
-        (_merge_dir if merge else _commit_dir)(work, path)
+            try:
+                yield work
+            except BaseException as exc:
+                _keep_partial(path, work, exc)
+                raise
+            (_merge_dir if merge else _commit_dir)(work, path)
+        finally:
+            with suppress(OSError):
+                staging.rmdir()  # empty now, unless a rename failed: then it keeps the results
     finally:
-        with suppress(OSError):
-            staging.rmdir()  # empty now, unless a rename failed: then it keeps the results
+        _OPEN_OUTPUTS[0] -= 1
 
 
 @contextmanager
@@ -348,17 +391,21 @@ def output_file(out: str | Path, *, inputs: Iterable[str | Path] = ()) -> Iterat
     path = check_output(out, kind="file", inputs=inputs)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
+    _OPEN_OUTPUTS[0] += 1
     try:
-        yield tmp
-    except BaseException as exc:
+        try:
+            yield tmp
+        except BaseException as exc:
+            with deferred_signals():
+                _remove(tmp)
+            exc.add_note(f"{out} left as it was")
+            raise
+        if not tmp.is_file():
+            raise OutputPathError(out, "nothing was written")
         with deferred_signals():
-            _remove(tmp)
-        exc.add_note(f"{out} left as it was")
-        raise
-    if not tmp.is_file():
-        raise OutputPathError(out, "nothing was written")
-    with deferred_signals():
-        os.replace(tmp, path)
+            os.replace(tmp, path)
+    finally:
+        _OPEN_OUTPUTS[0] -= 1
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

@@ -22,7 +22,7 @@ from festgp.control.speed import qss_reference
 from festgp.errors import LogFileError
 from festgp.factory import make_controller, make_plant, plant_grip
 from festgp.logs import BagRecorder
-from festgp.outputs import check_output, deferred_signals, describe, output_dir
+from festgp.outputs import check_output, deferred_signals, describe, output_dir, start_up
 from festgp.physics.params import load_car
 from festgp.sim.plots import plot_grip_map, plot_run
 from festgp.sim.runner import GT_EXTRAS, RunResult, run_closed_loop, write_summary
@@ -52,8 +52,8 @@ def simulate(
     ``festgp fit``); default the plant's own car file (the nominal parameters). ``out`` is
     replaced only when the run succeeds (module docstring); without ``overwrite`` an existing
     bag there is an error. Building the controller (jit and numba compilation) runs with SIGINT
-    and SIGTERM deferred (:func:`festgp.outputs.deferred_signals`): an interrupt there is raised
-    once it is built.
+    and SIGTERM deferred (:func:`festgp.outputs.start_up`): an interrupt there is raised once it
+    is built, or, on the command line, ends the process at once.
     """
     out = check_output(out, known=OUTPUTS)
     if not overwrite and (out / "bag").exists():
@@ -67,7 +67,7 @@ def simulate(
     if not plant_name and isinstance(plant_file, str | Path):
         plant_name = str(plant_file)
     params = plant.car.params if controller_car is None else load_car(controller_car).params
-    with deferred_signals():
+    with start_up():
         controller = make_controller(controller_name, params, **(controller_options or {}))
     qss_params, stated = plant_grip(plant)  # the plant's own grip where it states it
     qss = qss_reference(track, qss_params)

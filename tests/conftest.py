@@ -69,19 +69,26 @@ def shared_tracks():
 
 @pytest.fixture
 def run_cli(monkeypatch, capsys):
-    """``run_cli(argv)``: the console entry point ``festgp ARGV`` in this process; (exit code,
-    stdout, stderr)."""
+    """``run_cli(argv)``: the console entry point ``festgp ARGV`` in this process (the arguments
+    may be paths); (exit code, stdout, stderr). The exit code is the shell's for the
+    ``SystemExit`` it ends with (None: 0, a message: 1); the SIGINT / SIGTERM handlers the entry
+    point installs are put back as they were."""
+    import signal
     import sys
 
     from festgp import cli
 
     def run(argv) -> tuple[int, str, str]:
-        monkeypatch.setattr(sys, "argv", ["festgp", *argv])
+        monkeypatch.setattr(sys, "argv", ["festgp", *map(str, argv)])
+        saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         code = 0
         try:
             cli.main()
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+        finally:
+            for s, handler in saved.items():
+                signal.signal(s, handler)
         out, err = capsys.readouterr()
         return code, out, err
 

@@ -95,7 +95,7 @@ def _short_bag(path: Path) -> Path:
 
 def _impossible_tracks(folder: Path) -> None:
     """fssim cone files no lane fits: a figure-8, swapped sides, a lane narrower than the car."""
-    from test_cone_map import figure_eight, pinched  # lazy: the cone-map test's generators
+    from cone_maps import figure_eight, pinched  # lazy: the cone-map tests' generators
 
     from festgp.track import builtin_track  # lazy: as the other fixtures import the track layer
 
@@ -174,6 +174,8 @@ def files(tmp_path_factory) -> Path:
     (d / "afile").write_text("a file, not a folder\n")
     (d / "folder").mkdir()
     _log_maps(d)
+    (d / "ablation_both.yaml").write_text("recording: {logs: [bag], cautions: [0.7]}\n")
+    (d / "ablation_nolog.yaml").write_text("recording: {logs: [nope]}\n")
     _impossible_tracks(d)
     return d
 
@@ -622,6 +624,39 @@ CASES = [
         "ablation-out-under-a-file",
         cli("ablation", "--out", "{files}/afile/ab"),
         r"--out: .*afile/ab: lies under .*afile, which is a file",
+    ),
+    # -- ablation on the team's logs (--logs, --map, recording.logs)
+    Case(
+        "ablation-logs-missing",
+        cli("ablation", "--logs", "{files}/nope", "--out", "{tmp}/ab"),
+        r"--logs: .*nope does not exist",
+    ),
+    Case(
+        "ablation-logs-twice",
+        cli("ablation", "--logs", "{bag}", "--logs", "{bag}", "--out", "{tmp}/ab"),
+        r"--logs: .*bag is given twice",
+    ),
+    Case(
+        "ablation-map-without-logs",
+        cli("ablation", "--map", "{files}/map_topic.yaml", "--out", "{tmp}/ab"),
+        r"--map: reads training logs: give --logs",
+    ),
+    Case(
+        "ablation-map-does-not-read-the-log",
+        cli("ablation", "--logs", "{bag}", "--map", "{files}/map_topic.yaml", "--out", "{tmp}/ab"),
+        r"bag: field 'channels\.imu\.r': topic '/imu/nope' of the map .*map_topic\.yaml is not "
+        r"in the log",
+    ),
+    Case(
+        "ablation-config-logs-and-laps",
+        cli("ablation", "--config", "{files}/ablation_both.yaml", "--out", "{tmp}/ab"),
+        r"ablation_both\.yaml: field 'recording\.cautions': would be ignored: recording\.logs are "
+        r"the training data",
+    ),
+    Case(
+        "ablation-config-log-missing",
+        cli("ablation", "--config", "{files}/ablation_nolog.yaml", "--out", "{tmp}/ab"),
+        r"ablation_nolog\.yaml: field 'recording\.logs\[0\]': no such log: nope",
     ),
     Case(
         "demo-bad-car",

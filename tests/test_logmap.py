@@ -338,6 +338,19 @@ def test_remapped_ros2_copy_gives_the_same_fit_input(original, remapped, folder)
     assert ds.sources["imu.r"] == "/sensors/imu angular_velocity.z [rad/s frd]"
 
 
+def test_the_smoother_re_reads_a_remapped_log_through_its_map(original, remapped, folder):
+    """smooth_log re-reads the log at the IMU rate: through the map the dataset was read with,
+    so a team's log is smoothed on the same grid as festgp's own."""
+    from festgp.logs.smoother import smooth_log
+
+    logmap = load_logmap(folder / "remap.yaml")
+    ds_a, ds_b = load_dataset(original, 20.0), load_dataset(remapped, 20.0, logmap=logmap)
+    assert ds_b.logmap is logmap
+    (va, sa), (vb, sb) = smooth_log(ds_a), smooth_log(ds_b)
+    np.testing.assert_allclose(vb, va, atol=1e-5)
+    np.testing.assert_allclose(sb, sa, atol=1e-5)
+
+
 def test_bag_without_definitions_reads_through_the_msg_dir(original, bare, folder):
     logmap = load_logmap(folder / "remap.yaml")
     (a,) = read_logs([original], 50.0)

@@ -39,11 +39,12 @@ def steady_state():
 
     @jax.jit
     def solve(vx, delta, params):
-        z = jnp.array([0.0, vx * delta / params.chassis.wheelbase_m])
-        for _ in range(30):
+        def newton(_, z):
             j = jax.jacfwd(residual)(z, vx, delta, params)
-            z = z - jnp.linalg.solve(j, residual(z, vx, delta, params))
-        return z
+            return z - jnp.linalg.solve(j, residual(z, vx, delta, params))
+
+        z = jnp.array([0.0, vx * delta / params.chassis.wheelbase_m])
+        return jax.lax.fori_loop(0, 30, newton, z)  # one compiled Newton step, not 30 unrolled
 
     return solve
 

@@ -28,12 +28,14 @@ from festgp.outputs import (
     Terminated,
     check_output,
     deferred_signals,
+    end_start_up_at_once,
     exit_code,
     install_interrupt_handlers,
     last_interrupt,
     outcome_note,
     output_dir,
     output_file,
+    start_up,
     write_text_atomic,
 )
 
@@ -60,25 +62,6 @@ def own_signals():
     yield
     for s, h in saved.items():
         signal.signal(s, h)
-
-
-def _main(argv: list[str], capsys) -> tuple[int, str]:
-    """``festgp ARGV`` in this process through festgp.cli.main: (exit code, stderr)."""
-    from festgp import cli
-
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    old_argv = sys.argv
-    sys.argv = ["festgp", *map(str, argv)]
-    try:
-        cli.main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = old_argv
-        for s, h in saved.items():
-            signal.signal(s, h)
-    return code, capsys.readouterr().err
 
 
 # ---- festgp.outputs --------------------------------------------------------------------------
@@ -191,6 +174,45 @@ def test_signals_are_deferred_then_raised_as_interrupts(own_signals):
     assert exit_code(info.value) == 130 and not isinstance(info.value, Terminated)
 
 
+class _Ended(Exception):
+    """What the test's stand-in for the command line's end raises (the real one exits)."""
+
+
+def test_a_start_up_ends_at_once_where_allowed_and_no_output_is_open(own_signals, tmp_path):
+    install_interrupt_handlers()
+    ended, steps = [], []
+
+    def end(exc):
+        ended.append(exc)
+        raise _Ended
+
+    with pytest.raises(KeyboardInterrupt):  # not allowed (a library caller): deferred
+        with start_up():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            steps.append("built")
+    assert steps == ["built"] and ended == []
+    end_start_up_at_once(end)
+    try:
+        with pytest.raises(_Ended):
+            with start_up():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)
+                steps.append("built again")  # never: it ended in the handler
+        assert steps == ["built"] and len(ended) == 1 and isinstance(ended[0], Terminated)
+        with pytest.raises(KeyboardInterrupt):  # an output is open: deferred, then its clean path
+            with output_dir(tmp_path / "out") as work:
+                (work / "a.txt").write_text("half")
+                with start_up():
+                    os.kill(os.getpid(), signal.SIGINT)
+                    time.sleep(0.05)
+                    steps.append("built inside")
+        assert steps == ["built", "built inside"] and len(ended) == 1
+        assert "interrupted (SIGINT)" in (tmp_path / "out.partial" / ABORTED_NOTE).read_text()
+    finally:
+        end_start_up_at_once(None)
+
+
 # ---- the commands ----------------------------------------------------------------------------
 
 
@@ -212,19 +234,17 @@ def run_dir(previous, tmp_path):
 
 
 @pytest.mark.parametrize("where", ["equal", "inside", "holding"])
-def test_replay_refuses_an_out_that_is_in_or_holds_its_bag(run_dir, capsys, where):
+def test_replay_refuses_an_out_that_is_in_or_holds_its_bag(run_dir, run_cli, where):
     bag = run_dir / "bag"
     before = _tree(run_dir)
     out = {"equal": bag, "inside": bag / "replayed", "holding": run_dir}[where]
-    code, err = _main(
-        ["replay", "--bag", bag, "--out", out, "--controller", "pure-pursuit"], capsys
-    )
+    code, _, err = run_cli(["replay", "--bag", bag, "--out", out, "--controller", "pure-pursuit"])
     assert code == 2 and "input" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
     assert _tree(run_dir) == before
 
 
-def test_replay_of_an_unreadable_bag_leaves_the_good_bag_in_out(run_dir, tmp_path, capsys):
+def test_replay_of_an_unreadable_bag_leaves_the_good_bag_in_out(run_dir, tmp_path, run_cli):
     good = tmp_path / "replayed"
     shutil.copytree(run_dir / "bag", good)
     before = _tree(good)
@@ -232,13 +252,73 @@ def test_replay_of_an_unreadable_bag_leaves_the_good_bag_in_out(run_dir, tmp_pat
     bad.mkdir()
     (bad / "metadata.yaml").write_text("rosbag2_bagfile_information: {version: 9")
     (bad / "bad_0.mcap").write_bytes(os.urandom(4096))
-    code, err = _main(
-        ["replay", "--bag", bad, "--out", good, "--controller", "pure-pursuit"], capsys
-    )
+    code, _, err = run_cli(["replay", "--bag", bad, "--out", good, "--controller", "pure-pursuit"])
     assert code == 2 and "Traceback" not in err
     assert _tree(good) == before
     assert len(read_messages(good)) > 3  # still a readable bag
     _no_work_folders(tmp_path)
+
+
+def _tiny_bag(folder: Path, track, duration_s: float = 2.0, speed_mps: float = 5.0) -> Path:
+    """A short festgp bag: SLAM poses along ``track``'s centre line at ``speed_mps``, IMU and
+    steering beside them."""
+    from festgp.logs import BagRecorder
+
+    bag = folder / "tiny_bag"
+    with BagRecorder(bag, metadata={"run": {"track": track.name}}) as rec:
+        for k in range(int(duration_s * 100)):
+            t = 1.0 + 0.01 * k
+            rec.imu(t, 0.0, 0.0, 0.0)
+            if k % 2 == 0:
+                rec.steering(t, 0.0, 0.0)
+            if k % 5 == 0:
+                c = track.interpolate(speed_mps * (t - 1.0))
+                x, y = (float(v) for v in c.xy)
+                rec.slam_odom(t - 0.02, t, x, y, float(c.psi), speed_mps, 0.0, 0.0)
+    return bag
+
+
+def test_replay_reads_the_bag_the_mpc_file_the_track_and_the_car_once(
+    track, tmp_path, monkeypatch, run_cli
+):
+    import festgp.logs.bag as bag_module
+    import festgp.mpc.config as mpc_config
+    import festgp.physics.params as params_module
+    import festgp.track as track_module
+
+    bag = _tiny_bag(tmp_path, track)
+    n_files = len(json.loads((bag / "festgp_run.json").read_text())["recorder"]["files"])
+    reads: dict[str, int] = {"open": 0, "hash": 0, "mpc": 0, "track": 0, "car": 0}
+
+    def counting(original, key, counts=lambda *a: True):
+        def wrapper(*args, **kw):
+            if counts(*args):
+                reads[key] += 1
+            return original(*args, **kw)
+
+        return wrapper
+
+    def in_bag(path, *_):
+        return Path(path).resolve().is_relative_to(bag.resolve())
+
+    def mpc_file(cls, *_):
+        return cls is mpc_config.MPCConfig
+
+    for module, name, key, counts in (
+        (bag_module, "open_reader", "open", in_bag),
+        (bag_module, "_file_digests_one", "hash", in_bag),
+        (mpc_config, "load_config", "mpc", mpc_file),
+        (track_module, "load_track", "track", lambda *a: True),
+        (params_module, "load_car", "car", lambda *a: True),
+    ):
+        monkeypatch.setattr(module, name, counting(getattr(module, name), key, counts))
+    config = REPO / "data" / "mpc" / "default.yaml"
+    argv = ["replay", "--bag", bag, "--out", tmp_path / "replayed", "--controller", "mpc"]
+    code, out, err = run_cli([*argv, "--mpc-config", config])
+    assert code == 0, err
+    assert json.loads(out)["ticks"]["drive"] > 0  # the replay ran on what the check read
+    assert len(read_messages(tmp_path / "replayed")["/control/command"]) > 0
+    assert reads == {"open": 1, "hash": n_files, "mpc": 1, "track": 1, "car": 1}
 
 
 def _negative_noise_plant(tmp_path: Path) -> Path:
@@ -252,7 +332,7 @@ def _negative_noise_plant(tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize("case", ["caution nan", "unknown controller", "negative noise"])
-def test_a_sim_that_fails_at_once_leaves_the_previous_results(run_dir, tmp_path, capsys, case):
+def test_a_sim_that_fails_at_once_leaves_the_previous_results(run_dir, tmp_path, run_cli, case):
     before = _tree(run_dir)
     argv = {
         "caution nan": ["--caution", "nan"],
@@ -260,7 +340,7 @@ def test_a_sim_that_fails_at_once_leaves_the_previous_results(run_dir, tmp_path,
         "negative noise": ["--plant", _negative_noise_plant(tmp_path)],
     }[case]
     try:
-        code, _ = _main(["sim", "--laps", "1", "--out", run_dir, *argv], capsys)
+        code, _, _ = run_cli(["sim", "--laps", "1", "--out", run_dir, *argv])
     except Exception:  # not one clear error yet (tests/test_bad_inputs.py): the data still count
         code = 1
     assert code != 0
@@ -386,7 +466,7 @@ def test_an_interrupted_rerun_leaves_the_previous_results_and_an_aborted_bag(pre
         _no_work_folders(out.parent)
 
 
-def test_validate_says_when_a_bag_is_aborted(tmp_path, capsys):
+def test_validate_says_when_a_bag_is_aborted(tmp_path, capsys, run_cli):
     from festgp.logs import BagRecorder
 
     bag = tmp_path / "bag"
@@ -396,10 +476,57 @@ def test_validate_says_when_a_bag_is_aborted(tmp_path, capsys):
             raise KeyboardInterrupt
     assert recorder_status(bag) == ("aborted", "interrupted (SIGINT)")
     try:
-        _, err = _main(["validate", "--bag", bag, "--out", tmp_path / "v"], capsys)
+        _, _, err = run_cli(["validate", "--bag", bag, "--out", tmp_path / "v"])
     except Exception:  # a bag this short cannot be validated; the note comes first
         err = capsys.readouterr().err
     assert "aborted run (interrupted (SIGINT))" in err
+
+
+_SLOW_BUILD = """
+import pathlib, runpy, signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)  # a background shell ignores it
+import festgp.session
+
+MARKER = pathlib.Path(sys.argv[1])
+
+
+def build(*args, **kw):  # a controller whose build takes ten minutes
+    MARKER.touch()
+    for _ in range(6000):
+        time.sleep(0.1)
+
+
+festgp.session.make_controller = build
+sys.argv = ["festgp", *sys.argv[2:]]
+runpy.run_module("festgp.cli", run_name="__main__")
+"""
+
+
+def test_sigint_during_the_controller_build_ends_the_command_there(tmp_path):
+    """The build is not waited for: nothing is written yet, so the command ends in it."""
+    marker, out = tmp_path / "building", tmp_path / "run"
+    env = dict(os.environ, MPLBACKEND="Agg", OPENBLAS_NUM_THREADS="1")
+    argv = ["sim", "--controller", "pure-pursuit", "--laps", "1", "--out", out]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SLOW_BUILD, marker, *map(str, argv)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    _wait_for(lambda: marker, proc, timeout_s=300.0)
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=120)  # the build alone would take 600 s
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise AssertionError("the command waited for the build to end") from None
+    assert proc.returncode == 130, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("festgp:")]
+    assert lines == ["festgp: interrupted (SIGINT) while starting; nothing written"], err
+    assert "Traceback" not in err and "Fatal Python" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["building"]
 
 
 @pytest.mark.slow

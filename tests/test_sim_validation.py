@@ -243,6 +243,8 @@ def test_train_from_logs_reads_bags_or_arrays(real_bag):
     data = TrainingData("slam", 20.0, 0.1, ("vx", "vy", "r", "delta", "a"))
     cfg = TrainConfig(n_inducing=8, steps=5)
     res, report = train_from_logs([real_bag], None, data, cfg)
+    sources = res.provenance.pop("sources")  # festgp's own topics (tests/test_ablation_logs.py)
+    assert sources["features"]["vx"]["channels"][0]["topic"] == "/slam/odom"
     assert res.provenance == {
         "logs": [str(real_bag)],
         "physics": str(DEFAULT_CAR_FILE),

@@ -1,6 +1,7 @@
 # The full ablation (issue 5): festgp ablation --out out/ablation [--config default]
 # Training and test tracks never overlap; every plant variant of the races keeps the 150 ms
 # steering dead time and the 100 ms SLAM latency of fest18_real.
+# Team logs instead of laps: recording: {tracks: [...], logs: [BAG], log_map: MAP}, docs/logs.md
 recording: {tracks: [trackdrive-11, trackdrive-12], controller: mpc, cautions: [0.7, 0.85], laps: 3,
             plant: fest18_real, seed: 100}
 fit: {enabled: true, adam_steps: 150, lbfgs_steps: 10, horizon_s: 0.5}

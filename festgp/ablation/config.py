@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from festgp.ablation.jobs import RULES
@@ -10,7 +12,7 @@ from festgp.errors import InputFileError
 from festgp.gp.features import SOURCES as GP_FEATURES
 from festgp.logs.arrays import REFERENCES as GP_REFERENCES
 from festgp.logs.arrays import Reference
-from festgp.yamlconfig import load_config
+from festgp.yamlconfig import load_config, read_yaml
 
 ABLATION_DIR = Path(__file__).resolve().parents[2] / "data" / "ablation"
 CONTROLLERS = ("mpc", "gp-mean-mpc", "gp-mpc")
@@ -24,7 +26,13 @@ class AblationConfigError(InputFileError):
 @dataclass(frozen=True)
 class Recording:
     """Training laps: the physics MPC on the training tracks at each of ``cautions`` (so the
-    data span the speeds the races reach; a GP is only trusted near its data), bags recorded."""
+    data span the speeds the races reach; a GP is only trusted near its data), bags recorded.
+
+    ``logs``: the team's own logs instead (rosbag2 folders, ROS 1 bags, CSV or Parquet, read
+    through the log map ``log_map``, :mod:`festgp.logs.logmap`; none: festgp's own layout):
+    the logs win, no laps are driven, and the driving keys (:data:`DRIVING_KEYS`) must then be
+    left out of the file. ``tracks`` stay the tuning tracks. Relative paths are taken from the
+    config file's folder."""
 
     tracks: tuple[str, ...] = ("trackdrive-11", "trackdrive-12")
     controller: str = "mpc"
@@ -32,6 +40,12 @@ class Recording:
     laps: int = 3
     plant: str = "fest18_real"
     seed: int = 100
+    logs: tuple[str, ...] = ()
+    log_map: str | None = None
+
+
+DRIVING_KEYS = ("controller", "cautions", "laps", "plant", "seed")
+"""The recording keys that only say how training laps are driven (unused with ``logs``)."""
 
 
 @dataclass(frozen=True)
@@ -93,7 +107,35 @@ class AblationConfig:
     source: str = ""
 
 
+def _resolve(name: str, base: Path) -> Path:
+    p = Path(name)
+    return p if p.is_absolute() else base / p
+
+
+def validate_logs(rc: Recording, path) -> None:
+    """Every log of ``rc.logs`` and its map exist (relative paths: from the folder of the
+    config ``path``), no log twice, a map only with logs."""
+    base = Path(path).parent
+    if rc.log_map is not None and not rc.logs:
+        raise AblationConfigError(
+            path, "a log map reads recording.logs, and none are given", "recording.log_map"
+        )
+    for i, log in enumerate(rc.logs):
+        if not _resolve(log, base).exists():
+            raise AblationConfigError(path, f"no such log: {log}", f"recording.logs[{i}]")
+    twice = sorted({log for log in rc.logs if rc.logs.count(log) > 1})
+    if twice:
+        raise AblationConfigError(
+            path,
+            f"{twice[0]} is given twice (a log given twice is its own validation data)",
+            "recording.logs",
+        )
+    if rc.log_map is not None and not _resolve(rc.log_map, base).is_file():
+        raise AblationConfigError(path, f"no such log map: {rc.log_map}", "recording.log_map")
+
+
 def validate(cfg: AblationConfig, path) -> None:
+    validate_logs(cfg.recording, path)
     bad = [c for c in cfg.race.controllers if c not in CONTROLLERS]
     if bad:
         raise AblationConfigError(path, f"unknown controller(s) {bad}; use {CONTROLLERS}", "race")
@@ -125,5 +167,41 @@ def validate(cfg: AblationConfig, path) -> None:
 
 
 def load_ablation_config(name_or_path: str | Path = "default") -> AblationConfig:
-    """``data/ablation/<name>.yaml`` or a path."""
-    return load_config(AblationConfig, name_or_path, ABLATION_DIR, AblationConfigError, validate)
+    """``data/ablation/<name>.yaml`` or a path; ``recording.logs`` and ``recording.log_map``
+    resolved from the file's folder. With ``recording.logs``, a driving key
+    (:data:`DRIVING_KEYS`) in the file is an error: it would be ignored."""
+    cfg = load_config(AblationConfig, name_or_path, ABLATION_DIR, AblationConfigError, validate)
+    rc = cfg.recording
+    if not rc.logs:
+        return cfg
+    path = Path(cfg.source)
+    written = read_yaml(path, AblationConfigError).get("recording") or {}
+    ignored = [k for k in DRIVING_KEYS if k in written]
+    if ignored:
+        raise AblationConfigError(
+            path,
+            "would be ignored: recording.logs are the training data and no laps are driven "
+            "(recording.tracks stay the tuning tracks); leave it out",
+            f"recording.{ignored[0]}",
+        )
+    base = path.parent
+    logs = tuple(str(_resolve(log, base)) for log in rc.logs)
+    log_map = None if rc.log_map is None else str(_resolve(rc.log_map, base))
+    return replace(cfg, recording=replace(rc, logs=logs, log_map=log_map))
+
+
+def with_logs(
+    cfg: AblationConfig, logs: Sequence[str | Path] = (), log_map: str | Path | None = None
+) -> AblationConfig:
+    """``cfg`` training on ``logs`` read through ``log_map`` (``festgp ablation --logs --map``):
+    they override ``recording.logs`` and ``recording.log_map`` (the map alone keeps the file's
+    logs); the recording's driving keys are then unused. Relative paths: from the working
+    folder (stored absolute)."""
+    rc = cfg.recording
+    if logs:
+        rc = replace(rc, logs=tuple(os.path.abspath(p) for p in logs), log_map=None)
+    if log_map is not None:
+        rc = replace(rc, log_map=os.path.abspath(log_map))
+    out = replace(cfg, recording=rc)
+    validate_logs(out.recording, Path(cfg.source or "<cli>"))
+    return out

@@ -1,6 +1,8 @@
 """The ablation pipeline (see :mod:`festgp.ablation`); every step writes under ``out``:
 
-    out/train/<track>/         training runs (bags) recorded with a cautious physics MPC
+    out/train/<track>/         training runs (bags) recorded with a cautious physics MPC (none
+                               with ``recording.logs``: those logs, read through
+                               ``recording.log_map``, are the training data; races stay simulated)
     out/fit/vehicle.yaml       physics fitted to them by gradient descent (festgp.sysid.fit)
     out/gp/gp.npz              the GP residual trained on them against the fitted physics
     out/tune/, out/race/       one summary JSON per run (festgp.sweep; ``resume`` skips done ones)
@@ -29,11 +31,12 @@ from typing import NamedTuple
 import numpy as np
 
 from festgp.ablation.bounds import lap_bounds, markdown
-from festgp.ablation.config import AblationConfig
-from festgp.ablation.jobs import drive
+from festgp.ablation.config import AblationConfig, validate_logs
 from festgp.gp import TrainConfig, load_gp, save_gp
-from festgp.gp.data import TrainingData, train_from_logs
+from festgp.gp.data import TrainingData, TrainingPairs, train_from_logs
 from festgp.logs import load_dataset
+from festgp.logs.arrays import from_dataset
+from festgp.logs.logmap import LogMap, load_logmap
 from festgp.outputs import output_file, write_text_atomic
 from festgp.physics.params import DEFAULT_CAR_FILE, load_car
 from festgp.sim.validation import validate_bag
@@ -128,7 +131,9 @@ def record_training(cfg: AblationConfig, out: Path, address, workers, progress) 
     return bags
 
 
-def fit_physics(cfg: AblationConfig, bags, out: Path, progress) -> tuple[Path, dict]:
+def fit_physics(
+    cfg: AblationConfig, bags, out: Path, progress, logmap: LogMap | None = None
+) -> tuple[Path, dict]:
     folder = out / "fit"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "vehicle.yaml"
@@ -139,6 +144,7 @@ def fit_physics(cfg: AblationConfig, bags, out: Path, progress) -> tuple[Path, d
         bags,
         horizon_s=cfg.fit.horizon_s,
         options=FitOptions(adam_steps=cfg.fit.adam_steps, lbfgs_steps=cfg.fit.lbfgs_steps),
+        logmap=logmap,
     )
     with output_file(path) as tmp:
         res.write_yaml(tmp)
@@ -154,19 +160,95 @@ def fit_physics(cfg: AblationConfig, bags, out: Path, progress) -> tuple[Path, d
     return path, info
 
 
-def train_residual_gp(cfg: AblationConfig, bags, car_file, out: Path, progress):
+def train_residual_gp(
+    cfg: AblationConfig, bags, car_file, out: Path, progress, logmap: LogMap | None = None
+):
     g = cfg.gp
     data = TrainingData(g.reference, g.rate_hz, g.step_s, tuple(g.features), g.min_speed_mps)
     config = TrainConfig(n_inducing=g.n_inducing, steps=g.steps)
     t0 = time.perf_counter()
-    res, report = train_from_logs(bags, car_file, data, config)
+    res, report = train_from_logs(bags, car_file, data, config, logmap=logmap)
     pairs = report.pairs
     folder = out / "gp"
     folder.mkdir(parents=True, exist_ok=True)
     path = save_gp(folder / "gp.npz", res.predictor, res.metadata())
     info = {"seconds": time.perf_counter() - t0, "pairs": len(pairs), "dropped": pairs.dropped}
     _say(progress, f"GP: {len(pairs)} training pairs, {info['seconds']:.1f} s")
-    return Path(path), info
+    return Path(path), info, pairs
+
+
+def training_logmap(cfg: AblationConfig) -> LogMap | None:
+    """The log map ``recording.log_map`` of the training logs (None: festgp's own layout)."""
+    path = cfg.recording.log_map
+    return None if path is None else load_logmap(path)
+
+
+def check_training_logs(cfg: AblationConfig) -> None:
+    """Before anything is written: every ``recording.logs`` entry reads through the map into
+    what the fit (SLAM velocities, measured steering) and the GP (``gp.reference``) take.
+
+    Raises:
+        AblationConfigError: a missing log or map, a map without logs.
+        LogMapError: the map is malformed, or names a topic, field or type a log lacks.
+        LogFileError: a log that cannot be read, or lacks what the fit or the GP needs.
+    """
+    rc = cfg.recording
+    validate_logs(rc, cfg.source or "<config>")
+    if not rc.logs:
+        return
+    logmap = training_logmap(cfg)
+    for log in rc.logs:
+        ds = load_dataset(log, cfg.gp.rate_hz, logmap=logmap)
+        for reference in dict.fromkeys(("slam", cfg.gp.reference)):
+            from_dataset(ds, reference=reference)
+
+
+class TrainedModels(NamedTuple):
+    """What :func:`train_models` made: the training ``bags`` (recorded or given), the fitted
+    vehicle file ``car`` and the ``gp`` file with their summaries, the GP's training ``pairs``
+    and where the training data came from (``data``: ``source`` "recorded" or "logs", the logs,
+    the log map or None: festgp's own layout)."""
+
+    bags: list[str]
+    car: Path
+    fit: dict
+    gp: Path
+    gp_info: dict
+    pairs: TrainingPairs
+    data: dict
+
+
+def train_models(
+    cfg: AblationConfig,
+    out: str | Path,
+    *,
+    address: str | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    stage: Callable[[str], None] | None = None,
+) -> TrainedModels:
+    """Record the training laps (or, with ``recording.logs``, read those logs through
+    ``recording.log_map``), fit the physics to them, train the GP residual on them against the
+    fitted physics; ``stage(name)`` is called as each step starts."""
+    out = Path(out)
+    step = stage or (lambda name: None)
+    rc = cfg.recording
+    if rc.logs:
+        step("read training logs")
+        logmap = training_logmap(cfg)
+        bags = list(rc.logs)
+        _say(progress, f"training on {len(bags)} log(s), map {rc.log_map or 'festgp layout'}")
+        data = {"source": "logs", "logs": bags, "log_map": rc.log_map}
+    else:
+        step("record training laps")
+        logmap = None
+        bags = record_training(cfg, out, address, workers, progress)
+        data = {"source": "recorded", "logs": bags, "log_map": None}
+    step("fit physics")
+    car, fit_info = fit_physics(cfg, bags, out, progress, logmap)
+    step("train GP")
+    gp, gp_info, pairs = train_residual_gp(cfg, bags, car, out, progress, logmap)
+    return TrainedModels(bags, car, fit_info, gp, gp_info, pairs, data)
 
 
 def _race_jobs(cfg, tracks, plants, seeds, controllers_settings, car, gp, folder: Path):
@@ -195,8 +277,16 @@ def _race_jobs(cfg, tracks, plants, seeds, controllers_settings, car, gp, folder
 
 
 def tune(cfg, car, gp, out: Path, address, workers, progress) -> tuple[dict, dict]:
-    """Best safe setting (caution, path margin) per controller on the training tracks."""
+    """Best safe setting (caution, path margin) per controller on the training tracks; with one
+    setting in the grid that setting, untried (``found_safe`` None)."""
     grid = settings(cfg)
+    if len(grid) == 1:  # one candidate: nothing to choose, so no tuning runs
+        only = grid[0]
+        table = {
+            f"{c}:chosen": {"caution": only.caution, "margin_m": only.margin_m, "found_safe": None}
+            for c in cfg.race.controllers
+        }
+        return dict.fromkeys(cfg.race.controllers, only), table
     pairs = [(c, k) for c in cfg.race.controllers for k in grid]
     jobs = _race_jobs(
         cfg, cfg.recording.tracks, (cfg.race.tune_plant,), (0,), pairs, car, gp, out / "tune"
@@ -231,24 +321,46 @@ RMSE_REFERENCES = {"slam": "prediction_rmse", "ground_truth": "prediction_rmse_t
 true state (the model error alone)."""
 
 
-def model_rmse(cfg, car, gp, out: Path, progress) -> dict:
-    """Multi-step prediction RMSE on one log per test track (physics MPC at ``race.rmse_caution``,
-    plant fest18_real, seed 0), for the nominal physics, the fitted physics and fitted + GP, against
-    both references of :data:`RMSE_REFERENCES`; the measured steering ramps between samples
+def rmse_log_jobs(cfg, car, out: Path) -> list[Job]:
+    """The runs :func:`model_rmse` validates on: one log per test track (physics MPC at
+    ``race.rmse_caution``, plant fest18_real, seed 0, two laps, recorded); jobs of the race pool."""
+    return [
+        Job(
+            key=f"rmse-log-{track}",
+            fn=JOB,
+            kwargs=dict(
+                track=track,
+                controller="mpc",
+                caution=cfg.race.rmse_caution,
+                laps=2,
+                plant="fest18_real",
+                seed=0,
+                car=str(car),
+                out=str(out / "model_rmse" / track),
+                record=True,
+                rules=cfg.rules,
+            ),
+        )
+        for track in cfg.race.test_tracks
+    ]
+
+
+def model_rmse(cfg, car, gp, logs: dict, progress) -> dict:
+    """Multi-step prediction RMSE on the logs of :func:`rmse_log_jobs` (``logs``: job key ->
+    result), for the nominal physics, the fitted physics and fitted + GP, against both references
+    of :data:`RMSE_REFERENCES`; the measured steering ramps between samples
     (``steering="measured-ramp"``, as the rack moves and as the GP's training pairs do)."""
 
     pred = load_gp(gp)
     fitted_params, nominal_params = load_car(car).params, load_car().params
     rows = {}
     for track in cfg.race.test_tracks:
-        folder = out / "model_rmse" / track
-        r = drive(
-            track=track, controller="mpc", caution=cfg.race.rmse_caution, laps=2,
-            plant="fest18_real", seed=0, car=str(car), out=str(folder), record=True,
-            rules=cfg.rules,
-        )  # fmt: skip
+        run = logs[f"rmse-log-{track}"]
+        if not run.ok:
+            raise RuntimeError(f"model-RMSE run on {track} failed: {run.error}")
+        folder = Path(run.value["bag"]).parent
         rows[track] = {}
-        log = load_dataset(r["bag"])  # read once for the four validations
+        log = load_dataset(run.value["bag"])  # read once for the four validations
         for ref in RMSE_REFERENCES:
             kw = dict(reference=ref, steering="measured-ramp", horizons_s=cfg.horizons_s)
             fitted = validate_bag(log, fitted_params, gp=pred, **kw)
@@ -409,7 +521,9 @@ def run_ablation(
     progress: bool = True,
     on_stage: Callable[[str], None] | None = None,
 ) -> dict:
-    """The whole study (module docstring); returns and writes ``out/summary.json``."""
+    """The whole study (module docstring); returns and writes ``out/summary.json``. Training
+    logs (``recording.logs``) are checked first (:func:`check_training_logs`)."""
+    check_training_logs(cfg)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -421,12 +535,10 @@ def run_ablation(
         if on_stage:
             on_stage(name)
 
-    stage("record training laps")
-    bags = record_training(cfg, out, address, workers, progress)
-    stage("fit physics")
-    car, fit_info = fit_physics(cfg, bags, out, progress)
-    stage("train GP")
-    gp, gp_info = train_residual_gp(cfg, bags, car, out, progress)
+    trained = train_models(
+        cfg, out, address=address, workers=workers, progress=progress, stage=stage
+    )
+    bags, car, gp = trained.bags, trained.car, trained.gp
     training_s = time.perf_counter() - times["fit physics"]
     stage("tune cautions on training tracks")
     chosen, tuning = tune(cfg, car, gp, out, address, workers, progress)
@@ -436,9 +548,11 @@ def run_ablation(
     pairs = list(dict.fromkeys(rows.values()))
     rc = cfg.race
     jobs = _race_jobs(cfg, rc.test_tracks, rc.plants, rc.seeds, pairs, car, gp, out / "race")
-    races = _run(jobs, out / "race" / "results", address, workers, progress)
+    logs = rmse_log_jobs(cfg, car, out)  # in the same pool: no core idles on the last race
+    done = _run(jobs + logs, out / "race" / "results", address, workers, progress)
+    races = {j.key: done[j.key] for j in jobs}
     stage("model RMSE on test logs")
-    rmse = model_rmse(cfg, car, gp, out, progress)
+    rmse = model_rmse(cfg, car, gp, {j.key: done[j.key] for j in logs}, progress)
     table = _table(cfg, rows, races, rmse)
     md = _markdown(table, cfg.horizons_s)
     stage("lap-time bounds")
@@ -471,8 +585,9 @@ def run_ablation(
         "chosen_margin_m": {c: g.margin_m for c, g in chosen.items()},
         "tuning": tuning,
         "model_rmse": rmse,
-        "fit": fit_info,
-        "gp": gp_info,
+        "fit": trained.fit,
+        "gp": trained.gp_info,
+        "training_data": trained.data,  # recorded laps, or the given logs and their map
         "training_pipeline_s": training_s,
         "stage_started_s": {k: v - t0 for k, v in times.items()},
         "total_s": time.perf_counter() - t0,

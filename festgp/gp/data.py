@@ -44,7 +44,7 @@ from festgp.gp.errors import GPError
 from festgp.gp.features import DEFAULT_FEATURES, FeatureSet, one_step_residuals
 from festgp.gp.train import Progress, TrainConfig, TrainResult, train_gp
 from festgp.logs.arrays import LogArrays, Reference, read_logs
-from festgp.logs.logmap import LogMap
+from festgp.logs.logmap import LogMap, default_map
 from festgp.physics.params import DEFAULT_CAR_FILE, Car, VehicleParams, load_car
 
 
@@ -141,6 +141,110 @@ def pairs_from_logs(
     return TrainingPairs(f, y, lap, ids, dropped, tuple(str(log.name) for log in logs))
 
 
+_VELOCITY_CHANNELS = {"vx": "slam.vx", "vy": "slam.vy", "r": "imu.r"}
+"""Velocity state -> the log-map channel of the ``slam`` reference (r: the gyro)."""
+_OUTPUT_STATE = {"dvx": "vx", "dvy": "vy", "dr": "r"}
+RESIDUAL_FORMULA = "(x[k+1] - Phi_dt(x[k], u[k]))[{state}] / dt, Phi the physics' RK4 step"
+
+
+def _channel(m: LogMap, name: str) -> dict:
+    """One mapped channel as the map reads it (JSON-serialisable)."""
+    c = m.channels[name]
+    return {
+        "channel": name,
+        "topic": c.topic,
+        "field": c.field,
+        "unit": c.unit,
+        "scale": c.scale,
+        "offset": c.offset,
+        "frame": c.frame,
+    }
+
+
+def _velocity_source(m: LogMap, state: str, reference: str) -> dict:
+    if reference == "ground_truth":
+        unit = "rad/s" if state == "r" else "m/s"
+        gt = dict(channel="ground_truth", topic=m.ground_truth, field=f"position[{state}]")
+        return {"channels": [{**gt, "unit": unit, "scale": 1.0, "offset": 0.0, "frame": "flu"}]}
+    if reference == "smoothed" and state in ("vx", "vy"):
+        names = [n for n in ("slam.vx", "slam.vy", "imu.ax", "imu.ay", "imu.r") if n in m.channels]
+        return {
+            "derived": f"{state} of the SLAM + IMU RTS smoother (festgp.logs.smoother)",
+            "channels": [_channel(m, n) for n in names],
+        }
+    return {"channels": [_channel(m, _VELOCITY_CHANNELS[state])]}
+
+
+def _steering_source(m: LogMap) -> dict:
+    if "steering.angle" in m.channels:
+        return {"channels": [_channel(m, "steering.angle")]}
+    if "steering.rack" in m.channels:
+        car = m.car or DEFAULT_CAR_FILE
+        return {
+            "derived": f"bicycle angle from steering.rack by the Ackermann table of {car}",
+            "channels": [_channel(m, "steering.rack")],
+        }
+    return {"derived": "not in the map (no steering.angle, no steering.rack)", "channels": []}
+
+
+def feature_sources(
+    features: FeatureSet, reference: str = "slam", logmap: LogMap | None = None
+) -> dict:
+    """Where each GP input and output comes from in logs read through ``logmap`` (None:
+    festgp's own layout, :func:`festgp.logs.logmap.default_map`) with velocities from
+    ``reference`` (:func:`festgp.logs.arrays.from_dataset`): per name, the log-map
+    ``channels`` (channel, topic, field, unit, scale, offset, frame as the map reads them) and,
+    for a value computed from them, ``derived`` (its formula). JSON-serialisable."""
+    m = logmap or default_map()
+    steer = _steering_source(m)
+    inputs = {
+        "delta": steer,
+        "a": {"channels": [_channel(m, "command.acceleration")]},
+        "ddelta": {"derived": "(delta[k+1] - delta[k]) / dt", "channels": steer["channels"]},
+    }
+    out_features = {
+        n: inputs[n] if n in inputs else _velocity_source(m, n, reference) for n in features.names
+    }
+    outputs = {}
+    for name in features.outputs:
+        state = _OUTPUT_STATE[name]
+        src = _velocity_source(m, state, reference)
+        outputs[name] = {
+            "derived": RESIDUAL_FORMULA.format(state=state),
+            "channels": src["channels"],
+        }
+    return {
+        "reference": reference,
+        "log_map": m.source,
+        "features": out_features,
+        "outputs": outputs,
+    }
+
+
+def describe_sources(sources: dict) -> str:
+    """:func:`feature_sources` as lines: ``name  topic field [unit ...]`` or
+    ``name  derived: formula <- topic field [unit], ...`` (``festgp gp info``)."""
+
+    def where(c: dict) -> str:
+        extra = "".join(
+            [
+                f" x{c['scale']:g}" if c.get("scale", 1.0) != 1.0 else "",
+                f" {c['offset']:+g}" if c.get("offset", 0.0) != 0.0 else "",
+                f" {c['frame']}" if c.get("frame", "flu") != "flu" else "",
+            ]
+        )
+        return f"{c['topic']} {c['field']} [{c['unit']}{extra}]"
+
+    lines = [f"velocity reference: {sources.get('reference')}, log map: {sources.get('log_map')}"]
+    for kind in ("features", "outputs"):
+        for name, src in sources.get(kind, {}).items():
+            chans = ", ".join(where(c) for c in src.get("channels", []))
+            text = f"derived: {src['derived']}" if "derived" in src else ""
+            text = f"{text} <- {chans}" if text and chans else text or chans
+            lines.append(f"  {kind[:-1]:<7} {name:<7} {text}")
+    return "\n".join(lines)
+
+
 @dataclass(frozen=True)
 class LogTrainingReport:
     """What :func:`train_from_logs` trained on: the ``pairs`` and the wall time (s) of reading
@@ -179,8 +283,10 @@ def train_from_logs(
     the :class:`VehicleParams` themselves. The pairs are :func:`pairs_from_logs` with
     ``data.step_s``, ``data.min_speed_mps`` and ``data.features``; the GP is
     :func:`~festgp.gp.train.train_gp` with ``config``. The GP file's provenance records the logs,
-    the physics file, the reference, the grid rate and the pair step (plus ``provenance``);
-    ``logmap``: where the channels are in bags festgp did not write (:mod:`festgp.logs.logmap`).
+    the physics file, the reference, the grid rate and the pair step, and (with bags read here
+    or a ``logmap``) where each feature and output came from (``sources``,
+    :func:`feature_sources`), plus ``provenance``; ``logmap``: where the channels are in bags
+    festgp did not write (:mod:`festgp.logs.logmap`).
 
     Raises:
         GPError: unknown features, or no usable training pairs.
@@ -204,6 +310,8 @@ def train_from_logs(
     meta.update(reference=data.reference, rate_hz=data.rate_hz, step_s=data.step_s)
     if logmap is not None:
         meta["log_map"] = logmap.source
+    if bags or logmap is not None:  # arrays read elsewhere: the map that read them is unknown
+        meta["sources"] = feature_sources(features, data.reference, logmap)
     result = train_gp(
         pairs.x,
         pairs.y,

@@ -207,6 +207,9 @@ class LogDataset:
     """Optional channels of the log map that the log lacks (their arrays are None or NaN)."""
     sources: dict[str, str] = field(default_factory=dict)
     """Channel -> ``topic field [unit]`` it was read from (empty: festgp's own layout)."""
+    logmap: LogMap | None = None
+    """The log map it was read through (None: festgp's own layout); a re-read at another rate
+    (:func:`festgp.logs.smoother.smooth_log`) uses it too."""
 
     ARRAYS = (
         "slam_xy",
@@ -453,6 +456,7 @@ def load_dataset(
         counts=counts,
         gap_s=gap_s,
         meta=read_run_metadata(path) if (mapped is None or path.is_dir()) else {},
+        logmap=logmap,
     )
     if mapped is not None:
         _fill_mapped(ds, held, series, mapped, logmap)

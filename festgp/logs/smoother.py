@@ -187,14 +187,14 @@ def smooth_log(
     :class:`~festgp.logs.LogDataset` ``ds``.
 
     The smoother runs at ``rate_hz`` (default the IMU's rate: accelerations held over coarser
-    steps add error): the bag at ``ds.path`` is
-    re-read at that rate and the result interpolated onto ``ds.t``. A dataset already at
+    steps add error): the log at ``ds.path`` is re-read at that rate (through the log map it was
+    read with) and the result interpolated onto ``ds.t``. A dataset already at
     ``rate_hz`` or above, or one not read from a bag, is smoothed on its own grid."""
     src = ds
     path = str(getattr(ds, "path", ""))
     if ds.rate_hz < rate_hz and path and not path.endswith(".npz"):
         try:
-            src = load_dataset(path, rate_hz)
+            src = load_dataset(path, rate_hz, logmap=getattr(ds, "logmap", None))
         except (OSError, FestgpError):  # not a bag any more: smooth the grid we have
             src = ds
     s = smooth_dataset(src, config)

@@ -17,6 +17,8 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +32,55 @@ from festgp.outputs import check_output, output_dir
 from festgp.stats import percentiles
 
 INPUTS = (T.SLAM_ODOM, T.IMU, T.STEERING)
+READ = (*INPUTS, T.COMMAND)
+"""Topics a replay reads: the loop's inputs and the commands the run sent."""
+
+Sample = tuple[str, int, tuple[float, ...]]
+"""``(topic, log_time_ns, values)``: one message of :data:`READ` as the loop reads it."""
+
+
+@dataclass(frozen=True)
+class ReplayLog:
+    """A bag's replay inputs, read and checked once (:func:`read_replay_log`): the messages of
+    :data:`READ` in log-time order as :data:`Sample` rows, with the values of
+    :mod:`festgp.onboard.messages` (odometry, IMU, steering angle; a command's stamp,
+    acceleration and steering rate)."""
+
+    path: Path
+    samples: tuple[Sample, ...]
+
+    def slam_xy(self) -> np.ndarray:
+        """(N, 2) positions of the SLAM poses."""
+        xy = [v[1:3] for topic, _, v in self.samples if topic == T.SLAM_ODOM]
+        return np.asarray(xy, dtype=float).reshape(-1, 2)
+
+
+def _values(topic: str, msg) -> tuple[float, ...]:
+    if topic == T.SLAM_ODOM:
+        return M.odometry_values(msg)
+    if topic == T.IMU:
+        return M.imu_values(msg)
+    if topic == T.STEERING:
+        return M.steering_angle(msg)
+    return (
+        M.stamp_s(msg),
+        M.joint_value(msg, T.COMMAND_FIELDS[0]),
+        M.joint_value(msg, T.COMMAND_FIELDS[1]),
+    )
+
+
+def _samples(messages: Iterable[tuple[str, int, object]]) -> Iterator[Sample]:
+    for topic, log_ns, msg in messages:
+        yield topic, log_ns, _values(topic, msg)
+
+
+def read_replay_log(bag: str | Path) -> ReplayLog:
+    """``bag``'s files checked against their recorded checksums
+    (:func:`festgp.logs.bag.verify_bag`), then its :data:`READ` messages in one pass; errors as
+    :class:`LogFileError`."""
+    bag = Path(bag)
+    verify_bag(bag)
+    return ReplayLog(bag, tuple(_samples(iter_raw(bag, READ))))
 
 
 def check_replay_output(bag: str | Path, out: str | Path) -> Path:
@@ -40,14 +91,15 @@ def check_replay_output(bag: str | Path, out: str | Path) -> Path:
 
 def replay_bag(
     loop: ControlLoop,
-    bag: str | Path,
+    bag: str | Path | ReplayLog,
     out: str | Path | None = None,
     *,
     rack_of=None,
     progress=None,
     overwrite: bool = False,
 ) -> dict:
-    """Replay ``bag`` through ``loop`` (activated here); write ``out`` when given.
+    """Replay ``bag`` (a bag, or a :class:`ReplayLog` already read) through ``loop`` (activated
+    here); write ``out`` when given.
 
     ``rack_of(delta_rad) -> rack_m`` fills the rack column of the recorded commands (NaN without
     it); ``progress(done_s, total_s)`` is called once per tick. Returns a summary: ticks by mode,
@@ -55,12 +107,14 @@ def replay_bag(
     the recorded commands. ``out`` is replaced only when the replay succeeds; without
     ``overwrite`` an existing bag there is an error.
     """
-    bag = Path(bag)
+    log = bag if isinstance(bag, ReplayLog) else None
+    bag = log.path if log is not None else Path(bag)
     if out:
         path = check_replay_output(bag, out)
         if not overwrite and path.exists() and any(path.iterdir()):
             raise LogFileError(out, "already exists; refusing to overwrite a run log")
-    verify_bag(bag)
+    if log is None:
+        verify_bag(bag)
     rate = loop.config.rate_hz
     period = 1.0 / rate
     recorded = []
@@ -97,31 +151,25 @@ def replay_bag(
             rec = BagRecorder(work, metadata={"replay_of": str(bag)}, overwrite=True)
             outputs.enter_context(rec)  # closed first: finalised (aborted on an error), then moved
         loop.activate()
-        for topic, log_ns, msg in iter_raw(bag, (*INPUTS, T.COMMAND)):
+        samples = log.samples if log is not None else _samples(iter_raw(bag, READ))
+        for topic, log_ns, vals in samples:
             t = log_ns * 1e-9
             if t_first is None:
                 t_first, next_tick = t, t + period
             t_last = t
             tick_until(t)
             if topic == T.SLAM_ODOM:
-                vals = M.odometry_values(msg)
                 loop.odometry(t, *vals)
                 if rec is not None and all(math.isfinite(v) for v in vals[1:5]):
                     st, x, y, yaw, vx, vy, r = vals
                     vy = 0.0 if not math.isfinite(vy) else vy
                     rec.slam_odom(st, t, x, y, yaw, vx, vy, r)
             elif topic == T.IMU:
-                loop.imu_sample(t, *M.imu_values(msg))
+                loop.imu_sample(t, *vals)
             elif topic == T.STEERING:
-                loop.steering(t, *M.steering_angle(msg))
+                loop.steering(t, *vals)
             elif topic == T.COMMAND:
-                recorded.append(
-                    (
-                        M.stamp_s(msg),
-                        M.joint_value(msg, T.COMMAND_FIELDS[0]),
-                        M.joint_value(msg, T.COMMAND_FIELDS[1]),
-                    )
-                )
+                recorded.append(vals)
     summary = {
         "bag": str(bag),
         "duration_s": (t_last - t_first) if t_first is not None else 0.0,

@@ -306,6 +306,11 @@ def _drag(system: PlantSystem, vx):
     return system.params.aero.drag_n(vx) if system.flags.aero else 0.0
 
 
+def power_limit_n(system: PlantSystem, vx):
+    """The largest drive force the motors' power allows at ``vx``: P / max(v_x, 1 m/s) (N)."""
+    return system.params.limits.max_power_w / jnp.maximum(vx, 1.0)
+
+
 def force_request(system: PlantSystem, a_cmd, vx):
     """ECU: m a (+ drag feed-forward), limited by motor torque, power and brakes (N)."""
     p, fl = system.params, system.flags
@@ -313,8 +318,7 @@ def force_request(system: PlantSystem, a_cmd, vx):
     force = ch.mass_kg * a_cmd + _drag(system, vx)
     if fl.drivetrain:
         torque_limit = li.motor_count * li.motor_torque_nm * li.gear_ratio / ch.wheel_radius_m
-        power_limit = li.max_power_w / jnp.maximum(vx, 1.0)
-        drive_max = jnp.minimum(torque_limit, power_limit)
+        drive_max = jnp.minimum(torque_limit, power_limit_n(system, vx))
         force = jnp.clip(force, -ch.mass_kg * system.max_brake_decel_mps2, drive_max)
     return force
 
@@ -331,16 +335,15 @@ def derivatives(system: PlantSystem, body, rack, force, target, a_cmd, accel):
         rack_dot = jnp.clip((target - rack) / system.steer_time_constant_s, -rate, rate)
     else:
         rack_dot = jnp.zeros(())
-    # Drivetrain lag.
+    # Drivetrain lag: the force follows the request; the inverters hold the power limit at every
+    # instant, also while the lagging force is above the limit at the present speed.
     request = force_request(system, a_cmd, vx)
     if fl.drive_lag:
         force_dot = (request - force) / system.drive_time_constant_s
-        applied = force
+        applied = jnp.minimum(force, power_limit_n(system, vx))
     else:
         force_dot = jnp.zeros(())
-        applied = request
-    if fl.drivetrain:  # the inverters hold the power limit at every instant
-        applied = jnp.minimum(applied, p.limits.max_power_w / jnp.maximum(vx, 1.0))
+        applied = request  # within the power limit already
 
     (left, right, delta), (_, _, ddelta) = jax.jvp(
         lambda rk: wheel_angles(system, rk), (rack,), (rack_dot,)
