@@ -200,7 +200,8 @@ def _controller(
     car = scaled_car(params, scale)
     if name not in ("mpc", "linear-mpc"):  # a baseline: the caution scales its QSS target
         return make_controller(name, car, caution=math.sqrt(grip / scale)), scale
-    options = {"reference": {"grip_caution": grip / scale}}
+    # a new grip every lap: the vehicle an argument of the compiled MPC, not a recompilation
+    options = {"reference": {"grip_caution": grip / scale}, "solver": {"vehicle_argument": True}}
     if identification is not None:
         options.update(mpc_overrides(identification))
     return make_controller(name, car, **options), scale

@@ -61,25 +61,46 @@ def test_controllers_from_equal_vehicle_files_share_the_compiled_problem():
     p = np.zeros((second.ocp.n, 12))
     out = second.solver.assemble(z, w, p, z[0], 0.0, second.params)
     assert np.all(np.isfinite(np.asarray(out[0])))
-    # ... and parameters of other values (a fitted car, another grip): the QP of those values,
-    # with nothing traced again
+    # ... and refuses parameters of other values (they are compiled in)
     params = second.params
     other = dataclasses.replace(
         params, chassis=dataclasses.replace(params.chassis, mass_kg=params.chassis.mass_kg + 5)
     )
-    third = MPCController(other)
-    assert third.solver.assemble is first.solver.assemble
-    assert third.predictor._run is first.predictor._run
-    traced = second.solver.assemble._cache_size()
-    shared = third.solver.assemble(z, w, p, z[0], 0.0, other)
-    assert second.solver.assemble._cache_size() == traced == 1
-    from festgp.mpc.qp import make_assembler  # lazy: a fresh assembler, outside the cache
+    with pytest.raises(ValueError, match="other vehicle parameters"):
+        second.solver.assemble(z, w, p, z[0], 0.0, other)
 
-    own = make_assembler(third.ocp, third.solver.structure, other)(z, w, p, z[0], 0.0, other)
+
+def test_with_the_vehicle_an_argument_other_cars_share_the_compiled_problem():
+    """solver.vehicle_argument: a heavier car reuses the compiled assembler and delay scans with
+    nothing traced again, and gets its own QP (that of an assembler built for it)."""
+    pytest.importorskip("piqp")
+    from festgp.mpc.controller import MPCController
+    from festgp.mpc.qp import make_assembler
+
+    solver = {"vehicle_argument": True}
+    params = load_car().params
+    first = MPCController(params, solver=solver)
+    z = np.zeros((first.ocp.n + 1, 8))
+    z[:, 3], z[:, 4] = 5.0, 0.3
+    w = np.zeros((first.ocp.n, 7))
+    p = np.zeros((first.ocp.n, 12))
+    out = first.solver.assemble(z, w, p, z[0], 0.0, params)
+    traced = first.solver.assemble._cache_size()
+    other = dataclasses.replace(
+        params, chassis=dataclasses.replace(params.chassis, mass_kg=params.chassis.mass_kg + 5)
+    )
+    second = MPCController(other, solver=solver)
+    assert second.solver.assemble is first.solver.assemble
+    assert second.predictor._run is first.predictor._run
+    shared = second.solver.assemble(z, w, p, z[0], 0.0, other)
+    assert first.solver.assemble._cache_size() == traced == 1
+    own = make_assembler(second.ocp, second.solver.structure, other)(z, w, p, z[0], 0.0, other)
     for a, b in zip(shared[:5], own[:5], strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
     # the heavier car's dynamics Jacobians (A), not the first car's
     assert not np.allclose(np.asarray(shared[2]), np.asarray(out[2]))
+    # the default compiles the vehicle in: another car is another compiled problem
+    assert MPCController(other).solver.assemble is not first.solver.assemble
 
 
 def test_a_second_race_with_a_newly_loaded_car_traces_nothing():

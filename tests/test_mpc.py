@@ -276,15 +276,25 @@ def test_outer_track_margin_covers_the_off_tracking_corner(ocp, params):
         assert r_row == pytest.approx(straight[0])
 
 
-def test_assembler_takes_other_vehicle_values_and_refuses_another_structure(
-    ocp, params, track, solver
+def test_assembler_refuses_other_vehicle_parameters(ocp, params, track, solver):
+    z, w, p = _guess(ocp, track)
+    other = jax.tree_util.tree_map(lambda v: v * 1.01, params)
+    with pytest.raises(ValueError, match="other vehicle parameters"):
+        solver.assemble(z, w, p, z[0], 0.0, other)
+
+
+def test_with_the_vehicle_an_argument_the_assembler_takes_other_values_not_structures(
+    params, track
 ):
-    """Vehicle values are arguments of the compiled assembly (a fitted car, another grip);
-    parameters of another structure are refused."""
+    """solver.vehicle_argument: vehicle values are arguments of the compiled assembly (a fitted
+    car, another grip); parameters of another structure are refused."""
     import dataclasses
 
     from festgp.physics.tyre import LinearTyre
 
+    cfg = load_mpc_config().replace(solver={"vehicle_argument": True})
+    ocp = OCP.build(cfg, params)
+    solver = RTISolver(ocp, params)
     z, w, p = _guess(ocp, track)
     other = jax.tree_util.tree_map(lambda v: v * 1.01, params)
     base = solver.assemble(z, w, p, z[0], 0.0, params)

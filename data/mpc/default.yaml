@@ -65,6 +65,7 @@ solver:
   advanced_step_max_changes: 60   # 30 left 1.2 % of GP-MPC steps to the QP (their p99: make bench)
   # PIQP (interior point): 12-19 iterations on every QP of an FSG lap, active bounds or not;
   # OSQP needed up to its cap there (1000 ADMM iterations, 25 ms) in the launch and the corners.
+  vehicle_argument: false           # true: one compilation per vehicle structure (sweeps)
   qp_solver: piqp
   piqp_max_iter: 40
   piqp_eps_abs: 1.0e-4

@@ -167,6 +167,11 @@ class Solver:
     time_budget_ms: float = 25.0
     first_time_budget_ms: float = 1000.0  # the first solve of a run, at rest before the start
     max_shift_fallbacks: int = 5
+    # The vehicle parameters as an argument of the compiled QP assembly and delay prediction:
+    # one compilation per vehicle structure, shared by other values (a sweep over cars, the laps
+    # of an exploration). False: compiled in as constants (a slower first build per vehicle, the
+    # faster step: on the car).
+    vehicle_argument: bool = False
     max_plan_slack: float = 5.0  # a plan with a larger slack (or out of range) is started over
     brake_decel_mps2: float = 4.0
 

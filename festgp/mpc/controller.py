@@ -143,7 +143,11 @@ class MPCController:
         self.tighten = gp is not None and cfg.uncertainty.enabled
         self.propagate = make_propagator(self.ocp) if self.tighten else None
         self.mu_g = road_mu_g(params) if self.tighten else None
-        self.predictor = DelayPredictor(self.model_params, cfg.delay.prediction_dt_s)
+        self.predictor = DelayPredictor(
+            self.model_params,
+            cfg.delay.prediction_dt_s,
+            vehicle_argument=cfg.solver.vehicle_argument,
+        )
         # the angle the rack is sent vs the model's (festgp.mpc.calibration)
         self.calibration = SteeringOffsetEstimator(
             params, cfg.calibration, cfg.delay.steering_delay_s

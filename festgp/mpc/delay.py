@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from festgp.control.base import StateEstimate
-from festgp.memo import BoundedCache, device_tree, structure_key
+from festgp.memo import BoundedCache, device_tree, structure_key, value_key
 from festgp.mpc.config import Delay
 from festgp.mpc.learned import LearnedParams, augmented, vehicle_of
 from festgp.mpc.problem import IA, IDD
@@ -57,12 +57,12 @@ class CommandBuffer:
 _CACHE = BoundedCache(maxsize=8)
 
 
-def _compile(learned: bool, dt: float):
-    """Jitted ``run(x0, deltas, accels, active, replace, fresh_mask, fresh_values, vehicle, gp)``:
-    RK4
-    steps of ``dt`` (masked by ``active``) with the wheel angles ``deltas`` and the
+def _compile(learned: bool, dt: float, vehicle=None):
+    """Jitted ``run(x0, deltas, accels, active, replace, fresh_mask, fresh_values, [vehicle,]
+    gp)``: RK4 steps of ``dt`` (masked by ``active``) with the wheel angles ``deltas`` and the
     accelerations sent; before each step where ``replace`` is set, the states in
-    ``fresh_mask`` take ``fresh_values`` (the measurements at the estimate's time)."""
+    ``fresh_mask`` take ``fresh_values`` (the measurements at the estimate's time). With
+    ``vehicle`` given it is compiled in and not an argument."""
     model = augmented(dynamic_bicycle)
 
     def run(x0, deltas, accels, active, replace, fresh_mask, fresh_values, vehicle, gp):
@@ -81,7 +81,13 @@ def _compile(learned: bool, dt: float):
         x, _ = jax.lax.scan(body, x0, inputs)
         return x
 
-    return jax.jit(run)
+    if vehicle is None:
+        return jax.jit(run)
+    return jax.jit(
+        lambda x0, d, a, on, rep, mask, values, gp: run(
+            x0, d, a, on, rep, mask, values, vehicle, gp
+        )
+    )
 
 
 class DelayPredictor:
@@ -89,29 +95,44 @@ class DelayPredictor:
 
     The scan runs over the needed steps rounded up to a multiple of ``BUCKET`` (one compiled
     length per bucket, all compiled by :meth:`warm_up`), not always over the longest horizon; a
-    small bucket keeps the short segment after the estimate short. The vehicle parameters and a
-    GP (LearnedParams) are arguments: vehicles of the same structure share the compiled scans,
-    and :attr:`params` may be set to an adapted GP on the same vehicle without recompiling.
+    small bucket keeps the short segment after the estimate short. A GP (LearnedParams) is an
+    argument, so :attr:`params` may be set to an adapted GP on the same vehicle without
+    recompiling; the vehicle parameters are compiled in as constants, or with
+    ``vehicle_argument`` are an argument too (vehicles of one structure share the scans).
     """
 
     BUCKET = 8
 
-    def __init__(self, params, dt_s: float = 0.01, max_horizon_s: float = 0.8):
+    def __init__(
+        self,
+        params,
+        dt_s: float = 0.01,
+        max_horizon_s: float = 0.8,
+        *,
+        vehicle_argument: bool = False,
+    ):
         """``params``: VehicleParams, or LearnedParams to predict with physics + GP mean."""
         self.params = params
         self._vehicle = vehicle_of(params)
         self._learned = isinstance(params, LearnedParams)
+        self._argument = bool(vehicle_argument)
         self.dt = float(dt_s)
         self.m = self.BUCKET * math.ceil(math.ceil(max_horizon_s / dt_s) / self.BUCKET)
-        key = (structure_key(self._vehicle), self._learned, self.dt)
-        self._run = _CACHE.get(key, lambda: _compile(self._learned, self.dt))
+        if self._argument:
+            key = (structure_key(self._vehicle), self._learned, self.dt, True)
+            make = lambda: _compile(self._learned, self.dt)  # noqa: E731
+        else:
+            key = (value_key(self._vehicle), self._learned, self.dt, False)
+            make = lambda: _compile(self._learned, self.dt, self._vehicle)  # noqa: E731
+        self._run = _CACHE.get(key, make)
         self._warm = False
 
     def _args(self) -> tuple:
-        """(vehicle, gp) for the compiled scan."""
+        """([vehicle,] gp) for the compiled scan."""
         if vehicle_of(self.params) is not self._vehicle:
             raise ValueError("DelayPredictor: other vehicle parameters than it was built for")
-        return device_tree(self._vehicle), (self.params.gp if self._learned else None)
+        gp = self.params.gp if self._learned else None
+        return (device_tree(self._vehicle), gp) if self._argument else (gp,)
 
     def warm_up(self) -> None:
         """Compile every scan length now (not in a control step)."""

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
-from festgp.memo import device_tree, structure_key
+from festgp.memo import device_tree, structure_key, value_key
 from festgp.mpc.learned import LearnedParams, vehicle_of
 from festgp.mpc.problem import IA, IDELTA, IS, IVS, NH, NV, NW, NZ, OCP
 
@@ -73,9 +73,11 @@ class StagePatterns:
         z1 = rng.uniform(lo_z, hi_z, (samples, NZ))
         w = rng.uniform(lo_w, hi_w, (samples, NW))
         p = rng.uniform(lo_p, hi_p, (samples, len(lo_p)))
-        # the parameters as an argument: one compiled function per structure, as the assembler's
-        lin = jax.jit(lambda z, w, z1, p, prm: stage_linearization(ocp, prm)(z, w, z1, p))
-        _, a, b, _, _, jr, jh, _ = lin(z, w, z1, p, params)
+        if ocp.config.solver.vehicle_argument:  # one compiled function per structure
+            lin = jax.jit(lambda z, w, z1, p, prm: stage_linearization(ocp, prm)(z, w, z1, p))
+            _, a, b, _, _, jr, jh, _ = lin(z, w, z1, p, params)
+        else:
+            _, a, b, _, _, jr, jh, _ = jax.jit(stage_linearization(ocp, params))(z, w, z1, p)
         nz = [np.any(np.asarray(m) != 0.0, axis=0) for m in (a, b, jr, jh)]
         a_nz, b_nz, jr_nz, jh_nz = nz
         hess_nz = (jr_nz.T.astype(int) @ jr_nz.astype(int)) > 0
@@ -219,11 +221,13 @@ def make_assembler(ocp: OCP, structure: QPStructure, params):
     """``assemble(z_bar, w_bar, P, x0, a_prev, params) -> (Px, q, Ax, l, u, info)``, jitted.
 
     ``P`` holds the stage parameters p_1..p_N (N, NP). ``info`` has the stage cost and the
-    linearisation's dynamics defect (for convergence checks). The vehicle parameters and a GP
-    (LearnedParams) are arguments (the vehicle's leaves converted once per object,
-    :func:`festgp.memo.device_tree`), so other vehicle values of the same structure (a fitted
-    car, another grip) and an adapted GP of the same size run without recompiling; ``params``
-    fixes that structure (and the QP's sparsity, ``structure``).
+    linearisation's dynamics defect (for convergence checks). A GP (LearnedParams) is an
+    argument, so an adapted GP of the same size runs without recompiling. The vehicle parameters
+    of ``params`` are compiled in as constants (other values raise ``ValueError``; equal ones in
+    another object are accepted), or with ``solver.vehicle_argument`` are an argument too (their
+    leaves converted once per object, :func:`festgp.memo.device_tree`): other values of the
+    same structure (a fitted car, another grip) then run without recompiling, another structure
+    raises ``ValueError``.
     """
     vehicle = vehicle_of(params)
     learned = isinstance(params, LearnedParams)
@@ -285,17 +289,39 @@ def make_assembler(ocp: OCP, structure: QPStructure, params):
         info = {"cost": cost, "defect": jnp.max(jnp.abs(defect)), "h": h}
         return px, q, ax, lo, hi, info
 
-    jitted = jax.jit(assemble_gp)
-    built = structure_key(vehicle)
+    if ocp.config.solver.vehicle_argument:
+        jitted = jax.jit(assemble_gp)
+        built = structure_key(vehicle)
+
+        def assemble(zbar, wbar, pstage, x0, a_prev, params):
+            v = device_tree(vehicle_of(params))
+            if jax.tree_util.tree_structure(v) != built[0]:
+                raise ValueError(
+                    "this QP assembler was compiled for vehicle parameters of another structure; "
+                    "build a new RTISolver for these"
+                )
+            return jitted(zbar, wbar, pstage, x0, a_prev, v, params.gp if learned else None)
+
+        assemble._cache_size = jitted._cache_size
+        return assemble
+
+    def assemble_constant(zbar, wbar, pstage, x0, a_prev, gp):
+        return assemble_gp(zbar, wbar, pstage, x0, a_prev, vehicle, gp)
+
+    jitted = jax.jit(assemble_constant)
+    vehicle_key = value_key(vehicle)
+    equal = {id(vehicle): vehicle}  # parameter objects found equal to the compiled ones (kept)
 
     def assemble(zbar, wbar, pstage, x0, a_prev, params):
-        v = device_tree(vehicle_of(params))
-        if jax.tree_util.tree_structure(v) != built[0]:
-            raise ValueError(
-                "this QP assembler was compiled for vehicle parameters of another structure; "
-                "build a new RTISolver for these"
-            )
-        return jitted(zbar, wbar, pstage, x0, a_prev, v, params.gp if learned else None)
+        v = vehicle_of(params)
+        if equal.get(id(v)) is not v:
+            if value_key(v) != vehicle_key:
+                raise ValueError(
+                    "this QP assembler was compiled for other vehicle parameters; build a new "
+                    "RTISolver for these"
+                )
+            equal[id(v)] = v
+        return jitted(zbar, wbar, pstage, x0, a_prev, params.gp if learned else None)
 
     assemble._cache_size = jitted._cache_size
     return assemble

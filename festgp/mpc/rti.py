@@ -26,7 +26,7 @@ from typing import Literal
 import jax
 import numpy as np
 
-from festgp.memo import BoundedCache, structure_key
+from festgp.memo import BoundedCache, structure_key, value_key
 from festgp.mpc.config import Calibration, Delay, Mapping, Reference, Solver, Uncertainty
 from festgp.mpc.learned import LearnedParams, vehicle_of
 from festgp.mpc.problem import OCP
@@ -36,13 +36,14 @@ from festgp.mpc.qp_backends import QPOutcome, SensitivityQPSolver, make_backend
 _CACHE = BoundedCache(maxsize=8)
 
 
-def _params_key(params):
-    """Cache key of the parameters: the vehicle's structure (:func:`festgp.memo.structure_key`;
-    its static limits and settings, which set the OCP's bounds, included), and for a GP its
-    array shapes: other vehicle values (a fitted car, another grip) and a new GP of the same
-    size, e.g. after online adaptation, reuse the compiled problem (both are arguments of the
-    assembler)."""
-    key = structure_key(vehicle_of(params))
+def _params_key(params, vehicle_argument: bool):
+    """Cache key of the parameters: the vehicle's values (:func:`festgp.memo.value_key`; with
+    ``vehicle_argument`` its structure, :func:`festgp.memo.structure_key`, its static limits and
+    settings, which set the OCP's bounds, included), and for a GP its array shapes: a new GP of
+    the same size, e.g. after online adaptation, reuses the compiled problem (an argument of the
+    assembler), as other vehicle values do with ``vehicle_argument``."""
+    vehicle = vehicle_of(params)
+    key = structure_key(vehicle) if vehicle_argument else value_key(vehicle)
     if isinstance(params, LearnedParams):
         leaves, treedef = jax.tree_util.tree_flatten(params.gp)
         shapes = tuple(np.shape(v) for v in leaves)
@@ -62,10 +63,13 @@ def _compiled(ocp: OCP, params, sparse: bool):
         mapping=Mapping(),
         uncertainty=Uncertainty(),
         calibration=Calibration(),
-        solver=Solver(step_regularization=cfg.solver.step_regularization),
+        solver=Solver(
+            step_regularization=cfg.solver.step_regularization,
+            vehicle_argument=cfg.solver.vehicle_argument,
+        ),
         source="",
     )
-    key = (key_cfg, _params_key(params), sparse)
+    key = (key_cfg, _params_key(params, cfg.solver.vehicle_argument), sparse)
 
     def build():
         stage = StagePatterns.detect(ocp, params) if sparse else StagePatterns.dense()
