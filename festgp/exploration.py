@@ -51,7 +51,7 @@ from festgp.sysid.channels import LIMIT_REFERENCE
 from festgp.sysid.channels import from_dataset as limit_channels
 from festgp.sysid.fit import identify_limits
 from festgp.sysid.identification import Estimate, Identification, mpc_overrides
-from festgp.track import load_track
+from festgp.track import Track, load_track
 
 K_SIGMA = 2.0
 """Standard deviations taken off the identified friction scale (one-sided 97.7 % bound for a
@@ -76,14 +76,16 @@ def learned_params(
 ) -> tuple[VehicleParams, float]:
     """The controller's car on the usable grip (module docstring) and its friction scale; the
     parameters unchanged and 1.0 when the friction scale is not identified."""
-    scale = (
-        None
-        if identification is None
-        else usable_grip(identification.get("friction_scale"), k_sigma)
-    )
-    if scale is None:
-        return params, 1.0
+    scale = usable_scale(identification, k_sigma)
     return scaled_car(params, scale), scale
+
+
+def usable_scale(identification: Identification | None, k_sigma: float = K_SIGMA) -> float:
+    """The usable grip s_u of ``identification``'s friction scale (:func:`usable_grip`); 1.0
+    (the prior) when it is not identified."""
+    est = None if identification is None else identification.get("friction_scale")
+    scale = usable_grip(est, k_sigma)
+    return 1.0 if scale is None else scale
 
 
 def scaled_car(params: VehicleParams, scale: float) -> VehicleParams:
@@ -195,8 +197,7 @@ def _controller(
     with ``reference.grip_caution`` = u / s_model and the identified delays
     (:func:`~festgp.sysid.identification.mpc_overrides`); a baseline with the speed caution
     sqrt(u / s_model) (corner speeds go with the square root of the grip)."""
-    _, usable = learned_params(params, identification, k_sigma)
-    scale = min(usable, grip / caution)
+    scale = min(usable_scale(identification, k_sigma), grip / caution)
     car = scaled_car(params, scale)
     if name not in ("mpc", "linear-mpc"):  # a baseline: the caution scales its QSS target
         return make_controller(name, car, caution=math.sqrt(grip / scale)), scale
@@ -407,6 +408,44 @@ LEARN_OUTPUTS = ("explore", "race", "summary.json", "learn.png")
 """What a ``festgp learn`` folder holds."""
 
 
+def explore_and_race(
+    explore_track: str,
+    race_track: str,
+    plant_file: str | Path,
+    out: Path,
+    options: ExploreOptions | None = None,
+    *,
+    race_laps: int = 3,
+    seed: int = 0,
+    progress: Callable[[LapRecord], None] | None = None,
+) -> tuple[Exploration, dict, Track]:
+    """Explore on the track ``explore_track`` (:func:`explore`, bags in ``out/explore/lap_NN``),
+    then race ``race_laps`` laps of the learned car on ``race_track`` (:func:`race`, the bag in
+    ``out/race``), each track with its own plant from ``plant_file`` (one for both when they are
+    the same); the exploration, the race's summary and the race track."""
+    o = options or ExploreOptions()
+    track = load_track(explore_track)
+    plant = make_plant(plant_file, track)
+    e = explore(track, plant, out / "explore", o, seed=seed, progress=progress)
+    if race_track != explore_track:
+        track = load_track(race_track)
+        plant = make_plant(plant_file, track)
+    meta = {"track": race_track, "plant_file": str(plant_file), "grip_used": e.grip}
+    with BagRecorder(out / "race" / "bag", extra_state_fields=GT_EXTRAS, metadata=meta) as rec:
+        r = race(
+            track,
+            plant,
+            e,
+            laps=race_laps,
+            seed=seed + 1000,
+            recorder=rec,
+            controller=o.controller,
+            k_sigma=o.k_sigma,
+            caution=o.caution,
+        )
+    return e, r, track
+
+
 def learn(
     track_name: str,
     plant_file: str | Path = "fest18_real",
@@ -417,18 +456,15 @@ def learn(
     seed: int = 0,
     progress: Callable[[LapRecord], None] | None = None,
 ) -> dict:
-    """Explore (:func:`explore`), then race ``race_laps`` laps on the learned car; writes
-    ``out/`` (explore/lap_NN/bag, race/bag, summary.json, learn.png) atomically
-    (:func:`festgp.outputs.output_dir`) and returns the summary."""
+    """Explore, then race ``race_laps`` laps on the learned car, on one track
+    (:func:`explore_and_race`); writes ``out/`` (explore/lap_NN/bag, race/bag, summary.json,
+    learn.png) atomically (:func:`festgp.outputs.output_dir`) and returns the summary."""
     out = check_output(out, known=LEARN_OUTPUTS)
-    track = load_track(track_name)
-    plant = make_plant(plant_file, track)
     with output_dir(out, known=LEARN_OUTPUTS) as work:
-        e = explore(track, plant, work / "explore", options, seed=seed, progress=progress)
-        meta = {"track": track_name, "plant_file": str(plant_file), "grip_used": e.grip}
-        with BagRecorder(work / "race" / "bag", extra_state_fields=GT_EXTRAS, metadata=meta) as rec:
-            c = (options or ExploreOptions()).controller
-            r = race(track, plant, e, laps=race_laps, seed=seed + 1000, recorder=rec, controller=c)
+        e, r, track = explore_and_race(
+            track_name, track_name, plant_file, work, options, race_laps=race_laps, seed=seed,
+            progress=progress,
+        )  # fmt: skip
         result = {"track": track.name, "plant_file": str(plant_file), **summary(e, r)}
         write_summary(result, work)
         plot_exploration(e, work / "learn.png", r)

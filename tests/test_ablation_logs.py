@@ -12,9 +12,7 @@ import pytest
 
 pytest.importorskip("rosbags")
 
-from rosbags.rosbag2 import StoragePlugin
-from rosbags.rosbag2 import Writer as Writer2
-from test_logmap import MSGS, REMAP_YAML, _remapped_messages, _store
+from test_logmap import REMAP_YAML, write_definitions, write_remapped
 
 from festgp.ablation.config import AblationConfig, AblationConfigError, with_logs
 from festgp.ablation.pipeline import check_training_logs, train_models
@@ -28,14 +26,7 @@ RUN_S = 40.0
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    d = tmp_path_factory.mktemp("ablation_logs")
-    for name, text in MSGS.items():
-        pkg, _, typ = name.split("/")
-        f = d / "msgs" / pkg / "msg" / f"{typ}.msg"
-        f.parent.mkdir(parents=True, exist_ok=True)
-        f.write_text(text)
-    (d / "remap.yaml").write_text(REMAP_YAML)
-    return d
+    return write_definitions(tmp_path_factory.mktemp("ablation_logs"))
 
 
 @pytest.fixture(scope="module")
@@ -58,15 +49,7 @@ def original(folder):
 @pytest.fixture(scope="module")
 def remapped(folder, original):
     """The same run under the team's layout (tests/test_logmap.py), ROS 2 sqlite3."""
-    path = folder / "remapped"
-    store = _store(ros1=False)
-    conns = {}
-    with Writer2(path, version=8, storage_plugin=StoragePlugin.SQLITE3) as w:
-        for topic, typ, log_ns, msg in _remapped_messages(original, store, ros1=False):
-            if topic not in conns:
-                conns[topic] = w.add_connection(topic, typ, typestore=store)
-            w.write(conns[topic], log_ns, store.serialize_cdr(msg, typ))
-    return path
+    return write_remapped(original, folder / "remapped")
 
 
 def _tiny() -> AblationConfig:

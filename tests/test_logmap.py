@@ -78,9 +78,8 @@ ground_truth: {topic: /sim/truth}
 # ---- the logs --------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def folder(tmp_path_factory):
-    d = tmp_path_factory.mktemp("logmap")
+def write_definitions(d):
+    """The team's message definitions (``d/msgs``) and its log map (``d/remap.yaml``) in ``d``."""
     for name, text in MSGS.items():
         pkg, _, typ = name.split("/")
         f = d / "msgs" / pkg / "msg" / f"{typ}.msg"
@@ -88,6 +87,11 @@ def folder(tmp_path_factory):
         f.write_text(text)
     (d / "remap.yaml").write_text(REMAP_YAML)
     return d
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    return write_definitions(tmp_path_factory.mktemp("logmap"))
 
 
 @pytest.fixture(scope="module")
@@ -186,10 +190,9 @@ def _remapped_messages(original, store, ros1: bool):
     return sorted(out, key=lambda row: row[2])
 
 
-@pytest.fixture(scope="module")
-def remapped(folder, original):
-    """A ROS 2 copy (sqlite3 storage) under the remapped layout, written with rosbags."""
-    path = folder / "remapped"
+def write_remapped(original, path):
+    """A ROS 2 copy (sqlite3 storage) of ``original`` under the remapped layout, written with
+    rosbags, at ``path``."""
     store = _store(ros1=False)
     conns = {}
     with Writer2(path, version=8, storage_plugin=StoragePlugin.SQLITE3) as w:
@@ -198,6 +201,11 @@ def remapped(folder, original):
                 conns[topic] = w.add_connection(topic, typ, typestore=store)
             w.write(conns[topic], log_ns, store.serialize_cdr(msg, typ))
     return path
+
+
+@pytest.fixture(scope="module")
+def remapped(folder, original):
+    return write_remapped(original, folder / "remapped")
 
 
 @pytest.fixture(scope="module")

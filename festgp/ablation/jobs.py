@@ -5,12 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from festgp.exploration import ExploreOptions, explore, race, summary
-from festgp.factory import make_plant
-from festgp.logs import BagRecorder
+from festgp.exploration import ExploreOptions, explore_and_race, summary
 from festgp.session import simulate
-from festgp.sim.runner import GT_EXTRAS
-from festgp.track import load_track
 
 SUMMARY_KEYS = (
     "lap_times_s",
@@ -136,21 +132,10 @@ def learn_and_race(
     ``explore_track``, then race the learned car ``race_laps`` laps on ``race_track`` (bags in
     ``out/explore/lap_NN`` and ``out/race``); the exploration's laps and the race's key figures
     (its QSS lap on the grip the plant states)."""
-    out_p = Path(out)
-    t_explore = load_track(explore_track)
-    e = explore(
-        t_explore,
-        make_plant(plant, t_explore),
-        out_p / "explore",
-        ExploreOptions(max_laps=max_laps),
-        seed=seed,
-    )
-    t_race = load_track(race_track)
-    meta = {"track": race_track, "plant_file": plant, "grip_used": e.grip}
-    with BagRecorder(out_p / "race" / "bag", extra_state_fields=GT_EXTRAS, metadata=meta) as rec:
-        r = race(
-            t_race, make_plant(plant, t_race), e, laps=race_laps, seed=seed + 1000, recorder=rec
-        )
+    e, r, _ = explore_and_race(
+        explore_track, race_track, plant, Path(out), ExploreOptions(max_laps=max_laps),
+        race_laps=race_laps, seed=seed,
+    )  # fmt: skip
     s = summary(e)
     s["race"] = {k: r.get(k) for k in RACE_KEYS}
     s["race"]["laps_completed"] = len(r.get("lap_times_s") or [])
